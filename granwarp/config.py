@@ -160,6 +160,7 @@ SCHEMA = {
         "damping": (unit_interval, 0.0),
         "mass_scaling": (positive, 1.0),
         "block_contact": (boolean, True),
+        "cuda_graph": (boolean, True),
     },
     "material": {
         "density": (positive, 2400.0),
@@ -179,16 +180,47 @@ SCHEMA = {
         "diameter": (positive, 0.04),
         "mesh_size": (positive, 0.005),
         "mesh_file": (optional(string), None),
-        "centers": (vec3_list, _REQUIRED),
+        "centers": (optional(vec3_list), None),
         "velocity": (vec3_or_list, [0.0, 0.0, 0.0]),
         "angular_velocity": (vec3_or_list, [0.0, 0.0, 0.0]),
         "orientation": (choice("random", "identity"), "random"),
+        "settle": (boolean, False),
     },
     "output": {
         "frames": (integer_ge(0), 10),
         "beams_in_frames": (boolean, True),
     },
+    # optional sections (None when absent)
+    "container": {
+        "kind": (choice("box"), "box"),
+        "lower": (vec3, _REQUIRED),
+        "upper": (vec3, _REQUIRED),
+        "friction": (non_negative, 0.5),
+        "stiffness": (optional(positive), None),
+    },
+    "plate": {
+        "axis": (choice("x", "y", "z"), "z"),
+        "position": (optional(number), "auto"),
+        "velocity": (positive, _REQUIRED),
+        "stop_force": (optional(positive), None),
+        "stop_displacement": (optional(positive), None),
+        "friction": (non_negative, 0.5),
+        "stiffness": (optional(positive), None),
+        "area": (optional(positive), None),
+    },
+    "packing": {
+        "kind": (choice("deposit"), "deposit"),
+        "count": (integer_ge(1), _REQUIRED),
+        "diameters": (optional(positive_or_list), None),
+        "friction": (non_negative, 0.3),
+        "restitution": (restitution, 0.3),
+        "settle_energy": (positive, 1.0e-4),
+        "max_time": (positive, 5.0),
+    },
 }
+
+#: sections that may be left out entirely (resolved to None)
+OPTIONAL_SECTIONS = ("container", "plate", "packing")
 
 #: arrays of tables: name -> key -> (validator, default)
 TABLE_ARRAYS = {
@@ -198,6 +230,12 @@ TABLE_ARRAYS = {
         "friction": (non_negative, 0.5),
         "stiffness": (optional(positive), None),
         "name": (optional(string), None),
+    },
+    "measuring_points": {
+        "name": (string, _REQUIRED),
+        "center": (vec3, _REQUIRED),
+        "radius": (positive, _REQUIRED),
+        "wall": (string, "base"),
     },
 }
 
@@ -238,6 +276,9 @@ def validate(raw: dict) -> dict:
             raise ConfigError(f"unknown section '[{section}]'{extra}")
     cfg = {}
     for section, schema in SCHEMA.items():
+        if section in OPTIONAL_SECTIONS and raw.get(section) is None:
+            cfg[section] = None
+            continue
         if section not in raw and any(d is _REQUIRED for _, d in schema.values()):
             raise ConfigError(f"missing section [{section}]")
         cfg[section] = _validate_table(raw.get(section, {}), schema, f"{section}.")
@@ -250,19 +291,68 @@ def validate(raw: dict) -> dict:
     return cfg
 
 
+def grain_diameters(cfg) -> list:
+    """The distinct grain diameters of a resolved configuration (m)."""
+    pk = cfg.get("packing")
+    if pk is not None and pk["diameters"] is not None:
+        d = pk["diameters"]
+        return sorted(set(d if isinstance(d, list) else [d]))
+    return [cfg["grains"]["diameter"]]
+
+
 def _cross_check(cfg):
     g = cfg["grains"]
-    if g["mesh_size"] >= g["diameter"]:
-        raise ConfigError(
-            f"grains.mesh_size ({g['mesh_size']:g} m) must be smaller than grains.diameter ({g['diameter']:g} m)"
-        )
+    pk = cfg["packing"]
+    box = cfg["container"]
+    for d in grain_diameters(cfg):
+        if g["mesh_size"] >= d:
+            where = "packing.diameters" if pk is not None and pk["diameters"] is not None else "grains.diameter"
+            raise ConfigError(f"grains.mesh_size ({g['mesh_size']:g} m) must be smaller than {where} ({d:g} m)")
     if g["shape"] == "file" and not g["mesh_file"]:
         raise ConfigError("grains.mesh_file is required when grains.shape = \"file\"")
-    n = len(g["centers"])
+    if box is not None:
+        lo, hi = box["lower"], box["upper"]
+        for k, axis in enumerate("xyz"):
+            if not hi[k] > lo[k]:
+                raise ConfigError(f"container.upper[{k}] ({hi[k]:g}) must exceed container.lower[{k}] ({lo[k]:g}) along {axis}")
+    if pk is not None:
+        if g["centers"] is not None:
+            raise ConfigError("give either grains.centers or a [packing] section, not both")
+        if box is None:
+            raise ConfigError("[packing] needs a [container] to deposit the grains into")
+        if g["shape"] != "sphere":
+            raise ConfigError('[packing] deposits spheres: set grains.shape = "sphere"')
+        d_max = max(grain_diameters(cfg))
+        for k, axis in enumerate("xyz"):
+            if k != 2 and box["upper"][k] - box["lower"][k] < d_max:
+                raise ConfigError(f"container is narrower along {axis} than the largest grain ({d_max:g} m)")
+        g["centers"] = None
+    elif g["centers"] is None:
+        raise ConfigError("missing key 'grains.centers': add the grain centers, or a [packing] section to deposit them")
+    if g["settle"] and box is None and not any(w["normal"][2] > 0 and abs(w["normal"][0]) + abs(w["normal"][1]) == 0 for w in cfg["walls"]):
+        raise ConfigError("grains.settle lowers the grains onto a floor: add a [container] or a [[walls]] entry with normal [0, 0, 1]")
+    pl = cfg["plate"]
+    if pl is not None:
+        if box is not None and pl["position"] != "auto":
+            k = "xyz".index(pl["axis"])
+            if not box["lower"][k] < pl["position"]:
+                raise ConfigError(f"plate.position ({pl['position']:g} m) must lie above container.lower[{k}]")
+    wall_names = {w["name"] for w in cfg["walls"] if w["name"]}
+    if box is not None:
+        wall_names |= {"base"}
+    seen = set()
+    for k, mp in enumerate(cfg["measuring_points"]):
+        if mp["name"] in seen:
+            raise ConfigError(f"measuring_points[{k}].name '{mp['name']}' is used twice")
+        seen.add(mp["name"])
+        if mp["wall"] not in wall_names:
+            known = ", ".join(sorted(wall_names)) or "none: add a [container] or name a [[walls]] entry"
+            raise ConfigError(f"measuring_points[{k}].wall '{mp['wall']}' is not a wall of this scene (walls: {known})")
+    n = pk["count"] if pk is not None else len(g["centers"])
     for key in ("velocity", "angular_velocity"):
         v = g[key]
         if v and isinstance(v[0], list) and len(v) != n:
-            raise ConfigError(f"grains.{key} has {len(v)} entries but grains.centers has {n}: give one [x, y, z] or one per grain")
+            raise ConfigError(f"grains.{key} has {len(v)} entries but the scene has {n} grains: give one [x, y, z] or one per grain")
     for k, w in enumerate(cfg["walls"]):
         if math.hypot(*w["normal"]) == 0.0:
             raise ConfigError(f"walls[{k}].normal must be a non-zero vector")

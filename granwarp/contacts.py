@@ -34,6 +34,9 @@ class Contacts:
         self.history = wp.zeros(model.block_count * self.broad.max_candidates, dtype=wp.vec3, device=model.device)
         self.offset = wp.full(len(self.history), -1.0, dtype=float, device=model.device)
         self.stats = wp.zeros(2, dtype=float, device=model.device)
+        #: scratch of the two-pass contact stage: slots that passed the filter, and their count
+        self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
+        self.active_count = wp.zeros(1, dtype=wp.int32, device=model.device)
         self._built = False
 
     def build(self, state) -> int:
@@ -47,6 +50,7 @@ class Contacts:
             if len(self.history) != model.block_count * broad.max_candidates:
                 self.history = wp.zeros(model.block_count * broad.max_candidates, dtype=wp.vec3, device=model.device)
                 self.offset = wp.full(len(self.history), -1.0, dtype=float, device=model.device)
+                self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
             self._built = True
             return total
         old_k = broad.max_candidates
@@ -64,6 +68,7 @@ class Contacts:
         if broad.max_candidates != old_k:
             self.history = wp.zeros(model.block_count * broad.max_candidates, dtype=wp.vec3, device=model.device)
             self.offset = wp.zeros(len(self.history), dtype=float, device=model.device)
+            self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
         launch_remap_history(model, old_block, old_count, old_history, old_offset, old_k, broad, self.history, self.offset)
         return total
 
@@ -89,7 +94,17 @@ class Contacts:
         """Contact loads of all candidate pairs into ``state_in``; friction work into ``state_out``."""
         self.stats.zero_()
         launch_block_contact(
-            model, self.broad, state_in, self.history, self.history, self.offset, self.stats, state_out.energy_friction, dt
+            model,
+            self.broad,
+            state_in,
+            self.history,
+            self.history,
+            self.offset,
+            self.stats,
+            state_out.energy_friction,
+            dt,
+            self.active_slot,
+            self.active_count,
         )
         self.broad.launch_motion(state_in)
 

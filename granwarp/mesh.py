@@ -183,6 +183,22 @@ def _read_cache(path: Path, key: str) -> TetMesh | None:
         return None
 
 
+def _find_cached(folder: Path, shape: str, params: dict) -> TetMesh | None:
+    """A cached mesh whose key matches ``params`` in every entry but the gmsh version."""
+    import ast
+
+    for path in sorted(Path(folder).glob(f"{shape}_*.npz")):
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                entries = dict(ast.literal_eval(str(data["key"])))
+                entries.pop("gmsh", None)
+                if entries == params:
+                    return TetMesh(np.array(data["points"]), np.array(data["tets"]))
+        except Exception:
+            continue
+    return None
+
+
 def _write_cache(path: Path, key: str, mesh: TetMesh) -> None:
     """Write atomically: a temporary file in the same folder, then os.replace."""
     tmp = None
@@ -315,14 +331,16 @@ def mesh_sphere(diameter: float, mesh_size: float, cache_dir=None) -> TetMesh:
             f"(got mesh_size={mesh_size!r}, diameter={diameter!r})"
         )
 
-    params = {
-        "shape": "sphere",
-        "diameter": repr(d),
-        "mesh_size": repr(h),
-        "gmsh": _gmsh_version(),
-        "revision": _MESHER_REVISION,
-    }
     folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    params = {"shape": "sphere", "diameter": repr(d), "mesh_size": repr(h), "revision": _MESHER_REVISION}
+    try:
+        params["gmsh"] = _gmsh_version()
+    except MeshError:
+        # no gmsh here (e.g. a GPU node): a mesh cached elsewhere by any gmsh version will do
+        mesh = _find_cached(folder, "sphere", params)
+        if mesh is not None:
+            return mesh
+        raise
     path, key = _cache_path(folder, "sphere", params)
     mesh = _read_cache(path, key)
     if mesh is not None:

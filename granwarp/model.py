@@ -43,6 +43,11 @@ class Model:
         self.wall_count = 0
         self.measure_count = 0
         self.grain_count = 0
+        #: wall index of the pressure plate (-1: none) and of the base it presses against (-1: none)
+        self.plate_wall = -1
+        self.base_wall = -1
+        #: plate load (N) at which ``State.stop_step`` is set (huge: never)
+        self.plate_stop_force = 3.0e38
         # host-side float64 copies used for diagnostics and outputs
         self.host = {}
 
@@ -66,11 +71,16 @@ class State:
         both with :meth:`set_velocities`.
       - ``block_force`` (N,) vec3 N, ``block_torque`` (N,) vec3 N m: accumulators of this step.
       - ``beam_intact`` (B,) int32: 1 while the beam holds, 0 once broken (forever).
-      - ``wall_position`` (W,) vec3 m: a point of each wall plane (the plate moves).
+      - ``wall_position`` (W,) vec3d m: a point of each wall plane (the plate moves), in float64
+        so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation.
+      - ``step_counter`` (1,) int32: steps taken (counted on the device).
+      - ``plate_peak_force`` (1,) N: largest plate load so far; ``plate_work`` (1,) float64 J: work of
+        the plate on the blocks; ``stop_step`` (1,) int32: the step at which the plate load first
+        reached ``model.plate_stop_force`` (-1: not yet).
     """
 
     def __init__(self, model: Model):
@@ -87,12 +97,16 @@ class State:
         self.block_torque = wp.zeros(n, dtype=wp.vec3, device=device)
         self.beam_intact = wp.ones(model.beam_count, dtype=wp.int32, device=device)
         wall_point = model.host.get("wall_point", np.zeros((0, 3)))
-        self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
+        self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
         self.wall_tangential = wp.zeros(n * model.wall_count, dtype=wp.vec3, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
         self.energy_broken = wp.zeros(1, dtype=wp.float64, device=device)
         self.energy_friction = wp.zeros(1, dtype=wp.float64, device=device)
+        self.step_counter = wp.zeros(1, dtype=wp.int32, device=device)
+        self.plate_peak_force = wp.zeros(1, dtype=float, device=device)
+        self.plate_work = wp.zeros(1, dtype=wp.float64, device=device)
+        self.stop_step = wp.full(1, -1, dtype=wp.int32, device=device)
 
     #: names of the arrays that make up the complete state (checkpoints save exactly these)
     array_names = (
@@ -110,7 +124,14 @@ class State:
         "measure_force",
         "energy_broken",
         "energy_friction",
+        "step_counter",
+        "plate_peak_force",
+        "plate_work",
+        "stop_step",
     )
+
+    #: per-run scalars that a step carries over from ``state_in`` when ``state_out`` is another State
+    carried_names = ("energy_broken", "energy_friction", "step_counter", "plate_peak_force", "plate_work", "stop_step")
 
     def set_velocities(self, model: Model, velocity, angular_velocity):
         """Set block velocities (N,3) m/s and angular velocities (N,3) rad/s (world frame) from numpy,

@@ -33,6 +33,25 @@ def atomic_write_bytes(path, data: bytes):
         raise
 
 
+def have_matplotlib() -> bool:
+    """True when matplotlib imports; otherwise warn once on stderr (pictures are skipped, data files
+    are still written, and ``granwarp sieve`` / ``granwarp plot`` can draw them later elsewhere)."""
+    global _MPL_WARNED
+    try:
+        import matplotlib  # noqa: F401, PLC0415
+    except ImportError:
+        if not _MPL_WARNED:
+            import sys
+
+            print("granwarp: warning: matplotlib is not installed; PNG pictures are skipped", file=sys.stderr)
+            _MPL_WARNED = True
+        return False
+    return True
+
+
+_MPL_WARNED = False
+
+
 def atomic_write_text(path, text: str):
     atomic_write_bytes(path, text.encode())
 

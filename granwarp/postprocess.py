@@ -30,6 +30,7 @@ import numpy as np
 
 from .errors import ConfigError, GranwarpError
 from .geometry import tet_volume
+from .output import have_matplotlib
 from .fragments import (
     DEFAULT_APERTURES_MM,
     SIEVE_RULES,
@@ -216,7 +217,8 @@ def _analyze(
         out.mkdir(parents=True, exist_ok=True)
         write_fragments_csv(out / "fragments.csv", frags)
         write_sieve_csv(out / "sieve.csv", result)
-        plot_sieve(out / "sieve.png", result)
+        if have_matplotlib():
+            plot_sieve(out / "sieve.png", result)
     return summary, frags
 
 

@@ -27,7 +27,7 @@ from .builder import Material, ModelBuilder, initial_block_velocities
 from .errors import ConfigError
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .output import HistoryWriter, write_frame, write_json, write_pvd
-from .output import atomic_write_text
+from .output import atomic_write_text, have_matplotlib
 from .solver import Solver
 
 HISTORY_COLUMNS = [
@@ -76,22 +76,72 @@ def material_from_config(m: dict) -> Material:
     )
 
 
+def grain_layout(cfg: dict):
+    """Centers (G, 3) m and diameters (G,) m of the grains: the explicit ``grains.centers``, or a
+    deposit into the container when ``[packing]`` is given. Returns ``(centers, diameters, info)``
+    with ``info`` the deposit's figures (None for explicit centers)."""
+    g, pk, sim = cfg["grains"], cfg["packing"], cfg["simulation"]
+    if pk is None:
+        centers = np.asarray(g["centers"], dtype=np.float64)
+        return centers, np.full(len(centers), g["diameter"]), None
+    from .packing import assign_diameters, deposit_spheres
+
+    rng = np.random.default_rng([sim["seed"], 1])
+    diameters = assign_diameters(pk["diameters"] if pk["diameters"] is not None else g["diameter"], pk["count"], rng)
+    box = cfg["container"]
+    centers, info = deposit_spheres(
+        diameters,
+        box["lower"],
+        box["upper"],
+        cfg["material"]["density"],
+        gravity=sim["gravity"],
+        seed=sim["seed"],
+        friction=pk["friction"],
+        restitution=pk["restitution"],
+        settle_energy=pk["settle_energy"],
+        max_time=pk["max_time"],
+        device=sim["device"],
+    )
+    return centers, diameters, info
+
+
 def build_grains(cfg: dict):
-    """Mesh the template grain and instance it at every center (numpy points, tets, tet_grain)."""
+    """Mesh the template grain(s) and instance them at every center.
+
+    Returns numpy ``points, tets, tet_grain``, the list of one grain id per distinct template (the
+    grains whose beam spectrum stands for all, see :func:`granwarp.builder.critical_time_step`) and
+    the layout dict (``centers``, ``diameters``, ``deposit``: the deposit's figures or None)."""
     g = cfg["grains"]
-    if g["shape"] == "sphere":
-        template = mesh_sphere(g["diameter"], g["mesh_size"])
-    else:
-        template = load_mesh(g["mesh_file"])
-    centers = np.asarray(g["centers"], dtype=np.float64)
+    centers, diameters, info = grain_layout(cfg)
+    layout = {"centers": centers, "diameters": diameters, "deposit": info}
     count = len(centers)
     rng = np.random.default_rng(cfg["simulation"]["seed"])
     if g["orientation"] == "random":
         quats = random_quaternions(count, rng)
     else:
         quats = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
-    points, tets, tet_grain = instance_grains(template, centers, np.ones(count), quats)
-    return points, tets, tet_grain, template
+    if g["shape"] != "sphere":
+        points, tets, tet_grain = instance_grains(load_mesh(g["mesh_file"]), centers, np.ones(count), quats)
+        return points, tets, tet_grain, [0], layout
+    parts, representatives, offset = [], [], 0
+    for d in np.unique(diameters):
+        ids = np.flatnonzero(diameters == d)
+        p, t, tg = instance_grains(mesh_sphere(float(d), g["mesh_size"]), centers[ids], np.ones(len(ids)), quats[ids])
+        parts.append((p, t + offset, ids[tg]))
+        offset += len(p)
+        representatives.append(int(ids[0]))
+    points = np.concatenate([p for p, _, _ in parts])
+    tets = np.concatenate([t for _, t, _ in parts])
+    tet_grain = np.concatenate([tg for _, _, tg in parts])
+    if g["settle"]:
+        from .packing import settle_grains
+
+        if cfg["container"] is not None:
+            floor = cfg["container"]["lower"][2]
+        else:
+            floor = max(w["point"][2] for w in cfg["walls"] if w["normal"][2] > 0 and w["normal"][0] == 0 and w["normal"][1] == 0)
+        points = settle_grains(points, tets, tet_grain, floor)
+    return points, tets, tet_grain, representatives, layout
 
 
 def _per_grain(value, count):
@@ -99,15 +149,24 @@ def _per_grain(value, count):
     return np.broadcast_to(arr, (count, 3)) if arr.ndim == 1 else arr
 
 
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
 def build_model(cfg: dict, device: str):
-    """Build the Model of a resolved configuration on ``device``."""
-    points, tets, tet_grain, template = build_grains(cfg)
+    """Build the Model of a resolved configuration on ``device``.
+
+    Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
+    (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``). ``model.plate_wall``
+    and ``model.base_wall`` index them (-1 when absent)."""
+    from .packing import box_walls
+
+    points, tets, tet_grain, representatives, layout = build_grains(cfg)
     sim = cfg["simulation"]
     builder = ModelBuilder(material_from_config(cfg["material"]), gravity=sim["gravity"])
     builder.mass_scaling = sim["mass_scaling"]
     builder.local_damping = sim["damping"]
-    builder.spectrum_grains = [0]  # every grain is an unscaled instance of the template
-    count = len(cfg["grains"]["centers"])
+    builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
+    count = int(tet_grain.max()) + 1
     builder.add_grains(
         points,
         tets,
@@ -115,10 +174,51 @@ def build_model(cfg: dict, device: str):
         velocity=_per_grain(cfg["grains"]["velocity"], count),
         angular_velocity=_per_grain(cfg["grains"]["angular_velocity"], count),
     )
+    names = []
     for k, w in enumerate(cfg["walls"]):
-        builder.add_wall(w["point"], w["normal"], w["friction"], name=w["name"] or f"walls[{k}]", stiffness=w["stiffness"])
+        names.append(w["name"] or f"walls[{k}]")
+        builder.add_wall(w["point"], w["normal"], w["friction"], name=names[-1], stiffness=w["stiffness"])
+    box = cfg["container"]
+    if box is not None:
+        for name, point, normal in box_walls(box["lower"], box["upper"]):
+            names.append(name)
+            builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
+    plate = cfg["plate"]
+    plate_wall = -1
+    if plate is not None:
+        axis = AXES[plate["axis"]]
+        position = plate["position"]
+        if position == "auto":
+            position = float(points[:, axis].max())
+        elif position < float(points[:, axis].max()) - 1e-12:
+            raise ConfigError(
+                f"plate.position ({position:g} m) cuts into the grains (highest block at {points[:, axis].max():g} m); "
+                'raise it or use "auto"'
+            )
+        point = np.zeros(3)
+        point[axis] = position
+        normal = np.zeros(3)
+        normal[axis] = -1.0
+        plate_wall = builder.add_wall(point, normal, plate["friction"], name="plate", stiffness=plate["stiffness"])
+        names.append("plate")
+    base_wall = -1
+    if "base" in names:
+        base_wall = names.index("base")
+    elif plate is not None:
+        # the wall facing the plate: its normal is the plate axis
+        for k, w in enumerate(builder.walls):
+            if k != plate_wall and w.normal[AXES[plate["axis"]]] > 0.999:
+                base_wall = k
+                break
+    for mp in cfg["measuring_points"]:
+        builder.add_measuring_point(names.index(mp["wall"]), mp["center"], mp["radius"], mp["name"])
     model = builder.finalize(device)
-    model.template_tet_count = template.tet_count
+    model.plate_wall = plate_wall
+    model.base_wall = base_wall
+    model.deposit_info = layout["deposit"]
+    model.host["grain_diameter"] = layout["diameters"]
+    if plate is not None and plate["stop_force"] is not None:
+        model.plate_stop_force = float(plate["stop_force"])
     return model
 
 
@@ -256,64 +356,123 @@ class Simulation:
         self.control = self.model.control()
         v, w = initial_block_velocities(self.model)
         self.state.set_velocities(self.model, v, w)
+        from .crush import PlateRig
+
+        self.rig = PlateRig(cfg, self.model, self.model.host["grain_diameter"])
+        if self.rig.active:
+            plate = self.model.plate_wall
+            self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * self.rig.speed)
+        #: the plate load reached plate.stop_force (the run ends)
+        self.stopped = False
+        self._use_graph = bool(cfg["simulation"]["cuda_graph"]) and self.model.device.is_cuda
+        self._graph = None
+        self._graph_key = None
+        self._stop_watch = self.model.plate_stop_force < 1.0e38
+        self._backup = self.model.state()
+        #: steps a chunk may take before the skin (and the stop force) is checked
+        self._chunk_limit = 64
         self.contacts = None
         if cfg["simulation"]["block_contact"]:
             from .contacts import Contacts
 
             self.contacts = Contacts(self.model)
             self.contacts.build(self.state)
-            self._backup = self.model.state()
-            #: steps a chunk may take before the skin is checked (adapted to the observed motion)
-            self._chunk_limit = 64
         self.rebuilds = 0
         self.redos = 0
         self.step_count = 0
         self.time = 0.0
 
     # ------------------------------------------------------------------ stepping
+    #: steps per captured CUDA graph (the graph is replayed; the remainder runs uncaptured)
+    graph_steps = 32
+
     def _steps(self, steps: int):
+        """``steps`` solver steps in place; on a CUDA device as replays of a captured graph of
+        :attr:`graph_steps` steps (captured again whenever the contact arrays were reallocated)."""
+        if steps <= 0:
+            return
+        if self._use_graph and steps >= self.graph_steps:
+            key = self.contacts.layout_version if self.contacts is not None else 0
+            if self._graph is None or self._graph_key != key:
+                with wp.ScopedCapture(device=self.model.device) as capture:
+                    for _ in range(self.graph_steps):
+                        self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
+                self._graph, self._graph_key = capture.graph, key
+            for _ in range(steps // self.graph_steps):
+                wp.capture_launch(self._graph)
+            steps = steps % self.graph_steps
         for _ in range(steps):
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
-    def advance(self, steps: int):
-        """Advance ``steps`` steps of ``self.dt``.
+    def advance(self, steps: int) -> int:
+        """Advance up to ``steps`` steps of ``self.dt``; return the steps taken.
 
-        Without block contact this is a plain loop with no host reads. With it, the steps run in
-        chunks; after each chunk the broad phase's motion watch is read once: if some vertex may have
-        moved more than half the skin, the chunk is redone from the saved state after a rebuild with
-        a shorter chunk (nothing is missed); if a beam broke or the motion passed a quarter skin, the
-        candidate list is rebuilt for the next chunk.
+        Without block contact and stop force this is a plain loop with no host reads. Otherwise the
+        steps run in chunks from a saved state, and after each chunk the broad phase's motion watch
+        and the plate's stop trigger are read once:
+          - if some vertex may have moved more than half the skin, the chunk is redone after a
+            rebuild with a shorter chunk (no contact is missed);
+          - if the plate load reached ``plate.stop_force`` inside the chunk, the chunk is redone up
+            to the step where it first did, ``self.stopped`` is set and fewer steps are returned;
+          - if a beam broke or the motion passed a quarter skin, the candidates are rebuilt.
         """
-        if self.contacts is None:
+        if self.contacts is None and not self._stop_watch:
             self._steps(steps)
-        else:
-            broad = self.contacts.broad
-            done = 0
-            while done < steps:
-                n = min(steps - done, self._chunk_limit)
-                self._backup.assign(self.state)
-                self._history_backup = self.contacts.save(getattr(self, "_history_backup", None))
-                self._steps(n)
-                motion, beams_changed = broad.read_watch()
-                if motion > 0.5 * broad.skin and n > 1:
-                    self.state.assign(self._backup)
-                    self.contacts.restore(self._history_backup)
-                    self.contacts.build(self.state)
-                    self.rebuilds += 1
-                    self.redos += 1
-                    self._chunk_limit = max(1, n // 2)
-                    continue
-                done += n
-                rate = motion / n
-                if motion > 0.25 * broad.skin or beams_changed:
-                    self.contacts.build(self.state)
-                    self.rebuilds += 1
-                if rate > 0.0:
-                    self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate)))
-                else:
-                    self._chunk_limit = min(4096, 2 * self._chunk_limit)
-        self.step_count += steps
-        self.time = self.step_count * self.dt
+            self.step_count += steps
+            self.time = self.step_count * self.dt
+            return steps
+        broad = self.contacts.broad if self.contacts is not None else None
+        done = 0
+        while done < steps and not self.stopped:
+            n = min(steps - done, self._chunk_limit)
+            start = self.step_count
+            self._save()
+            self._steps(n)
+            motion, beams_changed = broad.read_watch() if broad is not None else (0.0, False)
+            if broad is not None and motion > 0.5 * broad.skin and n > 1:
+                self._restore()
+                self.redos += 1
+                self._chunk_limit = max(1, n // 2)
+                continue
+            if self._stop_watch:
+                stop = int(self.state.stop_step.numpy()[0])
+                if stop >= 0:
+                    # redo the chunk up to the first step whose load reached stop_force
+                    self._restore()
+                    keep = stop - start
+                    self._steps(keep)
+                    while keep < n and int(self.state.stop_step.numpy()[0]) < 0:
+                        self._steps(1)
+                        keep += 1
+                    n = keep
+                    self.stopped = True
+            done += n
+            self.step_count = start + n
+            self.time = self.step_count * self.dt
+            if broad is None:
+                self._chunk_limit = min(4096, 2 * self._chunk_limit)
+                continue
+            rate = motion / max(n, 1)
+            if motion > 0.25 * broad.skin or beams_changed:
+                self.contacts.build(self.state)
+                self.rebuilds += 1
+            if rate > 0.0:
+                self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate)))
+            else:
+                self._chunk_limit = min(4096, 2 * self._chunk_limit)
+        return done
+
+    def _save(self):
+        self._backup.assign(self.state)
+        if self.contacts is not None:
+            self._history_backup = self.contacts.save(getattr(self, "_history_backup", None))
+
+    def _restore(self):
+        self.state.assign(self._backup)
+        if self.contacts is not None:
+            self.contacts.restore(self._history_backup)
+            self.contacts.build(self.state)
+            self.rebuilds += 1
 
     # ------------------------------------------------------------------ outputs
     def _frame(self, index):
@@ -344,6 +503,12 @@ class Simulation:
         sim = cfg["simulation"]
         dt = self.dt
         total = max(1, int(math.ceil(sim["duration"] / dt - 1e-9)))
+        stop_reason = "duration"
+        plate = cfg["plate"]
+        if self.rig.active and plate["stop_displacement"] is not None:
+            travel = self.rig.steps_to_travel(plate["stop_displacement"], dt)
+            if travel <= total:
+                total, stop_reason = max(1, travel), "stop_displacement"
         interval = sim["output_interval"] or sim["duration"] / 100.0
         every = max(1, int(round(interval / dt)))
         frames = cfg["output"]["frames"]
@@ -355,7 +520,7 @@ class Simulation:
             out.mkdir(parents=True, exist_ok=True)
             (out / "frames").mkdir(exist_ok=True)
             atomic_write_text(out / "config.toml", config_mod.dumps(cfg))
-            history = HistoryWriter(out / "history.csv", HISTORY_COLUMNS)
+            history = HistoryWriter(out / "history.csv", HISTORY_COLUMNS + self.rig.columns())
 
         def record():
             if history is not None:
@@ -363,6 +528,7 @@ class Simulation:
                 row.update(diagnostics(model, self.state))
                 if self.contacts is not None:
                     row["contacts"], row["max_overlap"] = self.contacts.read_stats()
+                row.update(self.rig.readings(self.state, row["kinetic_energy"]))
                 history.write(row)
 
         progress = Progress(total, model.block_count, quiet=self.quiet)
@@ -381,18 +547,28 @@ class Simulation:
                 self.advance(n)
                 wp.synchronize_device(model.device)
                 stepping += time.perf_counter() - t0
-                if self.step_count % every == 0 or self.step_count == total:
+                if self.stopped:
+                    stop_reason = "stop_force"
+                last = self.stopped or self.step_count == total
+                if self.step_count % every == 0 or last:
                     record()
-                if out is not None and frame_every and (self.step_count % frame_every == 0 or self.step_count == total):
+                if out is not None and frame_every and (self.step_count % frame_every == 0 or last):
                     if not self._pvd or self._pvd[-1][0] != self.time:
                         self._frame(frame_index)
                         frame_index += 1
                 progress.update(
                     self.step_count, self.time, lambda: int(model.beam_count - self.state.beam_intact.numpy().sum()), stepping
                 )
+                if self.stopped:
+                    break
         finally:
             if history is not None:
                 history.close()
+        if history is not None and self.rig.active and have_matplotlib():
+            from .crush import plot_load_displacement
+            from .output import read_history
+
+            plot_load_displacement(read_history(out / "history.csv"), out / "load_displacement.png", title=f"{out.name}")
         intact = self.state.beam_intact.numpy()
         summary = {
             "version": __version__,
@@ -413,6 +589,23 @@ class Simulation:
             "broken_fraction_by_height": broken_fraction_by_height(model, intact),
         }
         summary.update({k: v for k, v in diagnostics(model, self.state).items() if k.startswith("energy")})
+        summary["stop_reason"] = stop_reason
+        if self.rig.active:
+            final = self.rig.readings(self.state, 0.0)
+            summary.update(
+                {
+                    "peak_plate_force": float(self.state.plate_peak_force.numpy()[0]),
+                    "final_plate_force": final["plate_force"],
+                    "final_plate_displacement": final["plate_displacement"],
+                    "final_base_force": final["base_force"],
+                    "final_side_force": final["side_force"],
+                    "plate_work": float(self.state.plate_work.numpy()[0]),
+                    "bed_weight": self.rig.weight,
+                    "plate_area": self.rig.area,
+                }
+            )
+        if model.deposit_info is not None:
+            summary["deposit"] = {k: float(v) for k, v in model.deposit_info.items()}
         if self.contacts is not None:
             active, deepest = self.contacts.read_stats()
             summary.update(

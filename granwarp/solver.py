@@ -1,7 +1,7 @@
 """The explicit solver: one call of :meth:`Solver.step` advances a State by ``dt``.
 
 The step launches, in order: load reset, beams, block-wall contact, block-block contact (when a
-:class:`granwarp.Contacts` is given), integration, wall motion. It allocates nothing and reads
+:class:`granwarp.Contacts` is given), integration, plate monitor (load, peak, work, stop trigger), wall motion. It allocates nothing and reads
 nothing back to the host, so a sequence of steps can be captured as a CUDA graph.
 """
 
@@ -11,6 +11,7 @@ import warp as wp
 
 from .kernels.beam import launch_beam_forces
 from .kernels.integrate import launch_integrate
+from .kernels.plate import launch_plate_monitor
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
 
 
@@ -28,8 +29,8 @@ class Solver:
         """
         model = self.model
         if state_out is not state_in:
-            wp.copy(state_out.energy_broken, state_in.energy_broken)
-            wp.copy(state_out.energy_friction, state_in.energy_friction)
+            for name in state_in.carried_names:
+                wp.copy(getattr(state_out, name), getattr(state_in, name))
         state_in.block_force.zero_()
         state_in.block_torque.zero_()
         state_in.wall_force.zero_()
@@ -39,4 +40,5 @@ class Solver:
         if contacts is not None:
             contacts.collide_and_apply(model, state_in, state_out, dt)
         launch_integrate(model, state_in, state_out, control, dt)
+        launch_plate_monitor(model, state_in, state_out, control, dt)
         launch_advance_walls(model, state_in, state_out, control, dt)

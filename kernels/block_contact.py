@@ -1,7 +1,8 @@
 """Block-block contact stage: common plane of each candidate pair, penalty force with friction.
 
-One thread per candidate slot of :class:`granwarp.broad_phase.BroadPhase` (slot ``i K + k`` holds a
-partner ``j > i`` of block ``i``). The common plane of the two tets
+Two passes over the candidate slots of :class:`granwarp.broad_phase.BroadPhase` (slot ``i K + k``
+holds a partner ``j > i`` of block ``i``): a cheap filter (bounding spheres, face planes) that lists
+the slots that may touch, then one thread per listed slot. The common plane of the two tets
 (:func:`granwarp.kernels.narrow_phase.tet_tet_common_plane`) gives the normal from ``i`` to ``j``, the
 overlap depth, the contact point and area; :func:`granwarp.kernels.contact_force.contact_law` gives
 the load on ``j`` (minus it on ``i``), applied at the contact point. The tangential history lives in
@@ -60,6 +61,58 @@ def tets_separated_fast(
 
 
 @wp.kernel
+def contact_filter_kernel(
+    # model
+    block_rest_position: wp.array(dtype=wp.vec3),
+    block_rest_vertices: wp.array(dtype=wp.vec3),
+    block_radius: wp.array(dtype=float),
+    # candidates
+    candidate_block: wp.array(dtype=wp.int32),
+    candidate_count: wp.array(dtype=wp.int32),
+    max_candidates: int,
+    # state in
+    block_displacement: wp.array(dtype=wp.vec3),
+    block_orientation: wp.array(dtype=wp.quat),
+    # outputs
+    history_out: wp.array(dtype=wp.vec3),
+    offset: wp.array(dtype=float),
+    active_slot: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
+):
+    """Pass 1: cheap separation tests (bounding spheres, then the 8 face planes) on every candidate
+    slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
+    the expensive pass dense, so no GPU warp waits on one thread's 44-axis search."""
+    s = wp.tid()
+    i = s / max_candidates
+    k = s - i * max_candidates
+    if k >= candidate_count[i]:
+        return
+    j = candidate_block[s]
+    x_i = block_rest_position[i] + block_displacement[i]
+    x_j = block_rest_position[j] + block_displacement[j]
+    reach = block_radius[i] + block_radius[j]
+    separated = wp.length_sq(x_j - x_i) > reach * reach
+    if not separated:
+        q_i = block_orientation[i]
+        q_j = block_orientation[j]
+        a0 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 0])
+        a1 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 1])
+        a2 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 2])
+        a3 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 3])
+        b0 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 0])
+        b1 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 1])
+        b2 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 2])
+        b3 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 3])
+        separated = tets_separated_fast(a0, a1, a2, a3, b0, b1, b2, b3)
+    if separated:
+        history_out[s] = wp.vec3(0.0)
+        offset[s] = 0.0
+        return
+    slot = wp.atomic_add(active_count, 0, 1)
+    active_slot[slot] = s
+
+
+@wp.kernel
 def block_contact_kernel(
     # model
     block_rest_position: wp.array(dtype=wp.vec3),
@@ -72,8 +125,9 @@ def block_contact_kernel(
     dt: float,
     # candidates
     candidate_block: wp.array(dtype=wp.int32),
-    candidate_count: wp.array(dtype=wp.int32),
     max_candidates: int,
+    active_slot: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -88,11 +142,12 @@ def block_contact_kernel(
     stats: wp.array(dtype=float),
     energy_friction: wp.array(dtype=wp.float64),
 ):
-    s = wp.tid()
-    i = s / max_candidates
-    k = s - i * max_candidates
-    if k >= candidate_count[i]:
+    """Pass 2: common plane and contact law of each slot that passed :func:`contact_filter_kernel`."""
+    t = wp.tid()
+    if t >= active_count[0]:
         return
+    s = active_slot[t]
+    i = s / max_candidates
     j = candidate_block[s]
     x_i = block_rest_position[i] + block_displacement[i]
     x_j = block_rest_position[j] + block_displacement[j]
@@ -106,10 +161,6 @@ def block_contact_kernel(
     b1 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 1])
     b2 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 2])
     b3 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 3])
-    if tets_separated_fast(a0, a1, a2, a3, b0, b1, b2, b3):
-        history_out[s] = wp.vec3(0.0)
-        offset[s] = 0.0
-        return
     cp = tet_tet_common_plane(a0, a1, a2, a3, b0, b1, b2, b3)
     base = offset[s]
     if base < 0.0:
@@ -181,11 +232,30 @@ def remap_history_kernel(
     new_offset[s] = o
 
 
-def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt):
-    """Contact loads of every candidate pair into ``state_in.block_force/torque``."""
+def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count):
+    """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
+    over all slots, then the common-plane pass over the slots that may touch (``active_slot`` (N K,)
+    int32 and ``active_count`` (1,) int32 are scratch, preallocated by the caller)."""
     n = model.block_count * broad.max_candidates
     if n == 0:
         return
+    active_count.zero_()
+    wp.launch(
+        contact_filter_kernel,
+        dim=n,
+        inputs=[
+            model.block_rest_position,
+            model.block_rest_vertices,
+            model.block_radius,
+            broad.candidate_block,
+            broad.candidate_count,
+            broad.max_candidates,
+            state_in.block_displacement,
+            state_in.block_orientation,
+        ],
+        outputs=[history_out, offset, active_slot, active_count],
+        device=model.device,
+    )
     wp.launch(
         block_contact_kernel,
         dim=n,
@@ -199,8 +269,9 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             model.contact_friction,
             float(dt),
             broad.candidate_block,
-            broad.candidate_count,
             broad.max_candidates,
+            active_slot,
+            active_count,
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,

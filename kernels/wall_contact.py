@@ -49,7 +49,7 @@ def wall_contact_kernel(
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_velocity: wp.array(dtype=wp.vec3),
-    wall_position: wp.array(dtype=wp.vec3),
+    wall_position: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_tangential_in: wp.array(dtype=wp.vec3),
     # outputs
@@ -70,7 +70,7 @@ def wall_contact_kernel(
     for k in range(wall_count):
         slot = i * wall_count + k
         n = wall_normal[k]
-        p = wall_position[k]
+        p = wp.vec3(wall_position[k])
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
             continue
@@ -156,13 +156,13 @@ def launch_wall_contact(model, state_in, state_out, control, dt):
 
 @wp.kernel
 def advance_walls_kernel(
-    wall_position_in: wp.array(dtype=wp.vec3),
+    wall_position_in: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     dt: float,
-    wall_position_out: wp.array(dtype=wp.vec3),
+    wall_position_out: wp.array(dtype=wp.vec3d),
 ):
     k = wp.tid()
-    wall_position_out[k] = wall_position_in[k] + wall_velocity[k] * dt
+    wall_position_out[k] = wall_position_in[k] + wp.vec3d(wall_velocity[k]) * wp.float64(dt)
 
 
 def launch_advance_walls(model, state_in, state_out, control, dt):

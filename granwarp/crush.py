@@ -1,0 +1,157 @@
+"""The crush rig's readings: plate load and travel, base load, side-wall friction, measuring points,
+the inertial number, and the load-displacement picture.
+
+Sign conventions (SI): ``plate_force`` is the load the blocks put on the plate along the plate axis
+(N, positive in compression), ``base_force`` the load on the base, ``side_force`` the axial pull of
+the side walls' friction on the bed (N, positive when the walls hold the bed up). In equilibrium
+``base_force + side_force = plate_force + weight`` (the bed's weight along the axis).
+
+The inertial number ``I = gamma_dot d / sqrt(p / rho)`` (GDR MiDi 2004) uses the strain rate
+``gamma_dot = plate speed / bed height``, the mean grain diameter ``d``, the pressure
+``p = plate_force / plate area`` and the inertial density ``rho = density * mass_scaling`` (mass
+scaling makes the grains that much heavier for inertia). ``I < 1e-3`` is quasi-static; a run warns
+once when the plate carries more than ten times the bed's weight and ``I`` is above that.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+QUASI_STATIC_INERTIAL_NUMBER = 1.0e-3
+
+
+class PlateRig:
+    """Host-side readings of the plate, base, walls and measuring points of a Simulation."""
+
+    def __init__(self, cfg: dict, model, diameters):
+        self.model = model
+        self.cfg = cfg
+        plate = cfg["plate"]
+        self.active = model.plate_wall >= 0
+        h = model.host
+        self.mp_names = list(model.measure_names)
+        self.warned = False
+        if not self.active:
+            return
+        axis = "xyz".index(plate["axis"])
+        self.axis = axis
+        self.up = np.zeros(3)
+        self.up[axis] = 1.0
+        self.speed = float(plate["velocity"])
+        self.start = float(h["wall_point"][model.plate_wall][axis])
+        box = cfg["container"]
+        rest = h["points"]
+        others = [k for k in range(3) if k != axis]
+        if plate["area"] is not None:
+            self.area = float(plate["area"])
+        elif box is not None:
+            self.area = float(np.prod([box["upper"][k] - box["lower"][k] for k in others]))
+        else:
+            self.area = float(np.prod([np.ptp(rest[:, k]) for k in others]))
+        if model.base_wall >= 0:
+            self.bottom = float(h["wall_point"][model.base_wall][axis])
+        else:
+            self.bottom = float(rest[:, axis].min())
+        self.diameter = float(np.mean(diameters))
+        self.density = float(cfg["material"]["density"]) * float(model.mass_scaling)
+        self.weight = float(-np.dot(h["gravity"], self.up) * h["block_mass"].sum())
+        self.side_walls = [k for k in range(model.wall_count) if k not in (model.plate_wall, model.base_wall)]
+
+    def columns(self) -> list:
+        cols = []
+        if self.active:
+            cols += ["plate_displacement", "plate_force", "base_force", "side_force", "inertial_number", "kinetic_to_work"]
+        cols += [f"force_{name}" for name in self.mp_names]
+        return cols
+
+    def steps_to_travel(self, distance: float, dt: float) -> int:
+        """Steps the plate needs to travel ``distance`` (m) at its speed."""
+        return int(math.ceil(distance / (self.speed * dt) - 1e-9))
+
+    def inertial_number(self, plate_force: float, plate_position: float) -> float:
+        height = plate_position - self.bottom
+        if plate_force <= 0.0 or height <= 0.0:
+            return float("nan")
+        pressure = plate_force / self.area
+        return self.speed / height * self.diameter / math.sqrt(pressure / self.density)
+
+    def readings(self, state, kinetic_energy: float) -> dict:
+        """One history row's rig columns from a State (reads wall forces and positions)."""
+        out = {}
+        model = self.model
+        if model.measure_count:
+            forces = state.measure_force.numpy()
+            out.update({f"force_{n}": float(forces[k]) for k, n in enumerate(self.mp_names)})
+        if not self.active:
+            return out
+        wall_force = state.wall_force.numpy().astype(np.float64)
+        position = float(state.wall_position.numpy()[model.plate_wall][self.axis])
+        normal = model.host["wall_normal"]
+        plate_force = float(-np.dot(wall_force[model.plate_wall], normal[model.plate_wall]))
+        base_force = float(-np.dot(wall_force[model.base_wall], normal[model.base_wall])) if model.base_wall >= 0 else 0.0
+        side_force = float(-sum(np.dot(wall_force[k], self.up) for k in self.side_walls))
+        work = float(state.plate_work.numpy()[0])
+        number = self.inertial_number(plate_force, position)
+        # judged once the plate carries more than ten times the bed's weight (at first touch p -> 0
+        # and I -> infinity whatever the speed)
+        if not self.warned and plate_force > 10.0 * self.weight and number > QUASI_STATIC_INERTIAL_NUMBER:
+            self.warned = True
+            print(
+                f"granwarp: warning: inertial number {number:.2g} > {QUASI_STATIC_INERTIAL_NUMBER:g}: the loading is not "
+                "quasi-static here; lower plate.velocity or simulation.mass_scaling, or check it by halving the speed",
+                file=sys.stderr,
+            )
+        out.update(
+            {
+                "plate_displacement": self.start - position,
+                "plate_force": plate_force,
+                "base_force": base_force,
+                "side_force": side_force,
+                "inertial_number": number,
+                "kinetic_to_work": kinetic_energy / work if work > 0.0 else float("nan"),
+            }
+        )
+        return out
+
+
+def plot_load_displacement(history: dict, path, title: str = "") -> None:
+    """Write the load-displacement picture: plate force (kN) against plate displacement (mm), and
+    the measuring points' forces beside it when there are any."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .output import atomic_write_bytes
+
+    names = [c for c in history if c.startswith("force_")]
+    disp = history["plate_displacement"] * 1e3
+    fig, axes = plt.subplots(1, 2 if names else 1, figsize=(11 if names else 6, 4.5), squeeze=False)
+    ax = axes[0, 0]
+    ax.plot(disp, history["plate_force"] * 1e-3, color="C0", lw=1.2, label="plate")
+    if "base_force" in history:
+        ax.plot(disp, history["base_force"] * 1e-3, color="C1", lw=0.8, alpha=0.7, label="base")
+    ax.set_xlabel("plate displacement (mm)")
+    ax.set_ylabel("force (kN)")
+    ax.set_title(title or "load-displacement")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if names:
+        ax2 = axes[0, 1]
+        for k, c in enumerate(names):
+            ax2.plot(disp, history[c] * 1e-3, lw=1.0, color=f"C{k}", label=c[len("force_"):])
+        ax2.set_xlabel("plate displacement (mm)")
+        ax2.set_ylabel("force (kN)")
+        ax2.set_title("measuring points on the base")
+        ax2.grid(alpha=0.3)
+        ax2.legend()
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,252 @@
+"""Containers and packings: the box's wall planes, and grains deposited under gravity.
+
+A deposit drops rigid spheres into the container (seed paper, section 4.1.1): they start on a loose
+lattice above the base with a random jitter and fall under gravity until their kinetic energy is
+below ``settle_energy`` times the bed's weight times the mean diameter. The result is reproducible
+from the seed (same device, same Warp version).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from .errors import ConfigError
+
+#: names of the container walls, in the order :func:`box_walls` returns them
+BOX_WALL_NAMES = ("base", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")
+
+
+def box_walls(lower, upper):
+    """The five planes of an open-topped box with inner bounds ``lower``/``upper`` (m).
+
+    Returns a list of ``(name, point, normal)`` with unit normals pointing into the box; the base is
+    first (the plane ``z = lower[2]``), then the sides at x min, x max, y min, y max."""
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    return [
+        ("base", lo.copy(), np.array([0.0, 0.0, 1.0])),
+        ("wall_x_min", lo.copy(), np.array([1.0, 0.0, 0.0])),
+        ("wall_x_max", hi.copy(), np.array([-1.0, 0.0, 0.0])),
+        ("wall_y_min", lo.copy(), np.array([0.0, 1.0, 0.0])),
+        ("wall_y_max", hi.copy(), np.array([0.0, -1.0, 0.0])),
+    ]
+
+
+def assign_diameters(diameters, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Per-grain diameters (count,) m: a list of ``count`` values is taken as given; a shorter list
+    (or one value) is repeated in equal shares and shuffled by ``rng``."""
+    d = np.atleast_1d(np.asarray(diameters, dtype=np.float64))
+    if len(d) == count:
+        return d.copy()
+    out = np.resize(d, count)
+    rng.shuffle(out)
+    return out
+
+
+def initial_lattice(diameters, lower, upper, rng: np.random.Generator) -> np.ndarray:
+    """Loose starting centers (count, 3): a lattice of cells as wide as the largest grain filling
+    the box floor, rising layer by layer (above the box top if needed), with a random jitter that
+    keeps every grain inside its cell."""
+    d = np.asarray(diameters, dtype=np.float64)
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    dmax = float(d.max())
+    size = hi - lo
+    nx = max(1, int(math.floor(size[0] / dmax * (1.0 + 1e-9))))
+    ny = max(1, int(math.floor(size[1] / dmax * (1.0 + 1e-9))))
+    sx, sy, sz = size[0] / nx, size[1] / ny, 1.15 * dmax
+    k = np.arange(len(d))
+    ix, iy, iz = k % nx, (k // nx) % ny, k // (nx * ny)
+    centers = np.stack([lo[0] + (ix + 0.5) * sx, lo[1] + (iy + 0.5) * sy, lo[2] + 0.5 * dmax + iz * sz + 0.01 * dmax], axis=1)
+    room = 0.5 * (np.array([sx, sy, sz])[None, :] - d[:, None])
+    jitter = (2.0 * rng.random((len(d), 3)) - 1.0) * np.maximum(room, 0.0) * 0.9
+    return centers + jitter
+
+
+def deposit_spheres(
+    diameters,
+    lower,
+    upper,
+    density: float,
+    gravity=(0.0, 0.0, -9.81),
+    seed: int = 0,
+    friction: float = 0.3,
+    restitution: float = 0.3,
+    settle_energy: float = 1.0e-4,
+    max_time: float = 5.0,
+    device="cpu",
+):
+    """Drop rigid spheres of ``diameters`` (count,) m into the box ``lower``/``upper`` (m).
+
+    The contact stiffness is chosen so that a grain at the bottom of the bed is squeezed by at most
+    1e-3 of its diameter under the weight of the bed, the step is a tenth of the contact period of
+    the lightest grain. Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
+    time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
+    settled within ``max_time`` of simulated time.
+    """
+    from .builder import restitution_damping_ratio
+    from .kernels.deposit import launch_deposit_step
+
+    rng = np.random.default_rng(seed)
+    d = np.asarray(diameters, dtype=np.float64)
+    count = len(d)
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    x0 = initial_lattice(d, lo, hi, rng)
+    r = 0.5 * d
+    m = density * (4.0 / 3.0) * np.pi * r**3
+    g = float(np.linalg.norm(gravity))
+    if g == 0.0:
+        raise ConfigError("[packing] deposits under gravity: simulation.gravity must not be zero")
+    area = (hi[0] - lo[0]) * (hi[1] - lo[1])
+    bed_height = max(float(d.max()), float(np.sum(np.pi / 6.0 * d**3)) / (0.55 * area))
+    kn = 1.0e3 * float(m.max()) * g * bed_height / float(d.min()) ** 2
+    dt = 0.2 * math.sqrt(float(m.min()) / kn)
+    dev = wp.get_device(device)
+    f32 = np.float32
+    spheres = {
+        "x": wp.array(x0.astype(f32), dtype=wp.vec3, device=dev),
+        "v": wp.zeros(count, dtype=wp.vec3, device=dev),
+        "w": wp.zeros(count, dtype=wp.vec3, device=dev),
+        "force": wp.zeros(count, dtype=wp.vec3, device=dev),
+        "torque": wp.zeros(count, dtype=wp.vec3, device=dev),
+        "radius": wp.array(r.astype(f32), dtype=float, device=dev),
+        "mass": wp.array(m.astype(f32), dtype=float, device=dev),
+    }
+    planes = box_walls(lo, hi)
+    walls = {
+        "point": wp.array(np.array([p for _, p, _ in planes], f32), dtype=wp.vec3, device=dev),
+        "normal": wp.array(np.array([n for _, _, n in planes], f32), dtype=wp.vec3, device=dev),
+    }
+    params = {
+        "max_radius": float(r.max()),
+        "kn": float(kn),
+        "damping_ratio": restitution_damping_ratio(restitution),
+        "friction": float(friction),
+        "local_damping": 0.3,
+        "gravity": wp.vec3(*[float(c) for c in gravity]),
+    }
+    cell = float(d.max())
+    dims = np.clip(np.ceil((np.ptp(x0, axis=0) + 4 * cell) / cell), 8, 128).astype(int)
+    grid = wp.HashGrid(int(dims[0]), int(dims[1]), int(dims[2]), device=dev)
+    check = 200
+    steps = 0
+    max_steps = int(math.ceil(max_time / dt))
+    # the fall itself takes at least sqrt(2 h / g); do not test for rest before the grains have landed
+    min_steps = int(math.sqrt(2.0 * float(np.ptp(x0[:, 2]) + d.max()) / g) / dt)
+    ratio = float("inf")
+    scale = float(np.sum(m)) * g * float(d.mean())  # J: the bed's weight times a grain size
+    while steps < max_steps:
+        for _ in range(check):
+            grid.build(spheres["x"], cell)
+            launch_deposit_step(grid, spheres, walls, params, dt)
+        steps += check
+        if steps >= min_steps:
+            v = spheres["v"].numpy().astype(np.float64)
+            w = spheres["w"].numpy().astype(np.float64)
+            ke = 0.5 * np.sum(m * (v**2).sum(axis=1)) + 0.5 * np.sum(0.4 * m * r**2 * (w**2).sum(axis=1))
+            ratio = ke / scale
+            if ratio < settle_energy:
+                break
+    else:
+        raise ConfigError(
+            f"the deposit did not settle within packing.max_time = {max_time:g} s (kinetic energy {ratio:.2g} of "
+            f"weight x grain size, threshold {settle_energy:g}); raise packing.max_time or packing.settle_energy"
+        )
+    centers = spheres["x"].numpy().astype(np.float64)
+    if not np.all(np.isfinite(centers)):
+        raise ConfigError("the deposit blew up (non-finite positions); check the container and packing.diameters")
+    return centers, {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt}
+
+
+def _vertical_gap_down(points_top, tris_bottom):
+    """Smallest vertical drop (m) of ``points_top`` (P, 3) onto the triangles ``tris_bottom``
+    (T, 3, 3) below them (inf where no vertical ray from a point hits a triangle under it)."""
+    if len(points_top) == 0 or len(tris_bottom) == 0:
+        return np.inf
+    a, b, c = tris_bottom[:, 0], tris_bottom[:, 1], tris_bottom[:, 2]
+    e1 = (b - a)[:, :2]
+    e2 = (c - a)[:, :2]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # (T,)
+    ok = np.abs(det) > 1e-18
+    rel = points_top[:, None, :2] - a[None, :, :2]  # (P, T, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (rel[..., 0] * e2[None, :, 1] - rel[..., 1] * e2[None, :, 0]) / det[None, :]
+        v = (e1[None, :, 0] * rel[..., 1] - e1[None, :, 1] * rel[..., 0]) / det[None, :]
+    inside = ok[None, :] & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0)
+    z = a[None, :, 2] + u * (b - a)[None, :, 2] + v * (c - a)[None, :, 2]
+    gap = points_top[:, None, 2] - z
+    gap = np.where(inside & (gap >= -1e-12), gap, np.inf)
+    return float(gap.min())
+
+
+def _vertical_gap_edges(edges_top, edges_bottom):
+    """Smallest vertical drop (m) of the segments ``edges_top`` (E, 2, 3) onto ``edges_bottom``
+    (F, 2, 3) where their projections on the xy plane cross (inf where none do)."""
+    if len(edges_top) == 0 or len(edges_bottom) == 0:
+        return np.inf
+    p, r = edges_top[:, None, 0, :], (edges_top[:, 1] - edges_top[:, 0])[:, None, :]
+    q, s = edges_bottom[None, :, 0, :], (edges_bottom[:, 1] - edges_bottom[:, 0])[None, :, :]
+    denom = r[..., 0] * s[..., 1] - r[..., 1] * s[..., 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[..., 0] * s[..., 1] - qp[..., 1] * s[..., 0]) / denom
+        u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
+    ok = (np.abs(denom) > 1e-18) & (t >= 0.0) & (t <= 1.0) & (u >= 0.0) & (u <= 1.0)
+    gap = (p[..., 2] + t * r[..., 2]) - (q[..., 2] + u * s[..., 2])
+    gap = np.where(ok & (gap >= -1e-12), gap, np.inf)
+    return float(gap.min()) if gap.size else np.inf
+
+
+def _boundary_edges(faces):
+    """Unique edges (E, 2) of triangles (F, 3)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def settle_grains(points, tets, tet_grain, floor_z: float):
+    """Lower each grain rigidly along -z until it rests on the floor plane ``z = floor_z`` or on a
+    grain below it (grains taken from the lowest up; a grain already touching or overlapping stays).
+
+    Meshed spheres are inscribed polyhedra, so grains placed at their nominal centres have gaps of
+    up to ``r (1 - cos(h / 2r))`` at each contact; a pressure plate would first have to close those
+    gaps dynamically. ``points`` (P, 3) m is returned as a new array; the vertical contact search
+    casts rays from one grain's vertices onto the other's boundary triangles and back.
+    """
+    from .geometry import boundary_faces
+
+    points = np.array(points, dtype=np.float64)
+    tets = np.asarray(tets)
+    grain_of_point = np.full(len(points), -1, dtype=np.int64)
+    grain_of_point[tets.reshape(-1)] = np.repeat(np.asarray(tet_grain), 4)
+    faces = boundary_faces(tets)
+    face_grain = grain_of_point[faces[:, 0]]
+    count = int(grain_of_point.max()) + 1
+    point_ids = [np.flatnonzero(grain_of_point == g) for g in range(count)]
+    face_ids = [np.flatnonzero(face_grain == g) for g in range(count)]
+    edge_ids = [_boundary_edges(faces[f]) for f in face_ids]
+    lows = np.array([points[ids, 2].min() for ids in point_ids])
+    placed = []
+    for g in np.argsort(lows, kind="stable"):
+        pg = points[point_ids[g]]
+        drop = pg[:, 2].min() - floor_z
+        lo_g, hi_g = pg.min(axis=0), pg.max(axis=0)
+        for h in placed:
+            ph = points[point_ids[h]]
+            lo_h, hi_h = ph.min(axis=0), ph.max(axis=0)
+            if np.any(lo_g[:2] > hi_h[:2]) or np.any(hi_g[:2] < lo_h[:2]) or hi_h[2] > hi_g[2]:
+                continue
+            tris_h = points[faces[face_ids[h]]]
+            tris_g = points[faces[face_ids[g]]]
+            down = _vertical_gap_down(pg, tris_h)
+            # points of h below g's triangles: the same gap seen from underneath (mirror z)
+            up = _vertical_gap_down(ph * [1, 1, -1], tris_g * [1, 1, -1])
+            edges = _vertical_gap_edges(points[edge_ids[g]], points[edge_ids[h]])
+            drop = min(drop, down, up, edges)
+        if np.isfinite(drop) and drop > 0.0:
+            points[point_ids[g], 2] -= drop
+        placed.append(g)
+    return points

@@ -1,0 +1,196 @@
+"""The crush rig: container walls, deposit packing, settling, the pressure plate and its stop rules."""
+
+import json
+import textwrap
+
+import numpy as np
+import pytest
+
+import granwarp as gw
+from granwarp.cli import main
+from granwarp.contact import common_plane
+from granwarp.packing import assign_diameters, box_walls, deposit_spheres
+from granwarp.simulation import build_grains
+
+CRUSH = """
+[simulation]
+duration = 0.1
+mass_scaling = 100.0
+damping = 0.3
+output_interval = 2.0e-4
+[material]
+unbreakable = true
+[grains]
+diameter = 0.04
+mesh_size = 0.012
+settle = true
+centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
+[container]
+lower = [0.0, 0.0, 0.0]
+upper = [0.0802, 0.0402, 0.2]
+friction = 0.3
+[plate]
+velocity = 0.05
+stop_force = 1000.0
+friction = 0.3
+[[measuring_points]]
+name = "left"
+center = [0.02, 0.02, 0.0]
+radius = 0.012
+[output]
+frames = 0
+"""
+
+
+def _config(tmp_path, text, overrides=()):
+    path = tmp_path / "crush.toml"
+    path.write_text(textwrap.dedent(text))
+    return gw.load_config(path, overrides=list(overrides))
+
+
+def test_box_walls_point_into_the_box():
+    """Check that the five box planes have unit normals pointing inward and contain the box faces."""
+    lo, hi = np.array([0.0, -0.1, 0.2]), np.array([0.3, 0.1, 0.5])
+    inside = 0.5 * (lo + hi)
+    walls = box_walls(lo, hi)
+    assert [w[0] for w in walls][0] == "base"
+    for name, point, normal in walls:
+        np.testing.assert_allclose(np.linalg.norm(normal), 1.0)
+        assert np.dot(inside - point, normal) > 0.0, name
+    corner = np.array([lo[0], hi[1], lo[2]])  # lies on the base, x min and y max planes
+    on = [abs(np.dot(corner - p, n)) < 1e-12 for _, p, n in walls]
+    assert on == [True, True, False, False, True]
+
+
+def test_deposit_settles_inside_without_overlap():
+    """Check that deposited spheres rest inside the box, barely overlapping, reproducibly from the seed."""
+    rng = np.random.default_rng(0)
+    d = assign_diameters([0.02, 0.03], 24, rng)
+    assert sorted(np.unique(d)) == [0.02, 0.03] and np.sum(d == 0.02) == 12
+    lo, hi = [0.0, 0.0, 0.0], [0.1, 0.08, 0.4]
+    centers, info = deposit_spheres(d, lo, hi, density=2400.0, seed=5)
+    r = 0.5 * d
+    # inside every wall, within the deposit's own tolerance (overlap <= 1e-3 d, see the docstring)
+    assert np.all(centers[:, 2] - r > -2e-3 * d)
+    assert np.all(centers[:, :2] - r[:, None] > -2e-3 * d[:, None])
+    assert np.all(hi[0] - centers[:, 0] - r > -2e-3 * d) and np.all(hi[1] - centers[:, 1] - r > -2e-3 * d)
+    dist = np.linalg.norm(centers[:, None] - centers[None], axis=2)
+    gap = dist - (r[:, None] + r[None])
+    np.fill_diagonal(gap, np.inf)
+    assert gap.min() > -2e-3 * d.min()
+    # at rest: no grain hovers (each touches the base or another grain within 1e-3 d)
+    touching = (centers[:, 2] - r < 1e-3 * d) | (gap.min(axis=1) < 1e-3 * d)
+    assert touching.all()
+    assert info["kinetic_ratio"] < 1e-4
+    again, _ = deposit_spheres(d, lo, hi, density=2400.0, seed=5)
+    np.testing.assert_array_equal(again, centers)
+    other, _ = deposit_spheres(d, lo, hi, density=2400.0, seed=6)
+    assert not np.allclose(other, centers)
+
+
+def test_settle_closes_the_gap_between_meshed_grains(tmp_path):
+    """Check that grains.settle leaves two stacked faceted grains touching (common plane depth ~ 0)."""
+
+    def deepest(cfg):
+        points, tets, grain, _, _ = build_grains(cfg)
+        verts = points[tets]
+        a, b = verts[grain == 0], verts[grain == 1]
+        low_b = b[np.argsort(b[:, :, 2].min(axis=1))[:40]]  # the top grain's lowest tets
+        high_a = a[np.argsort(-a[:, :, 2].max(axis=1))[:40]]
+        pa = np.repeat(high_a, len(low_b), axis=0)
+        pb = np.tile(low_b, (len(high_a), 1, 1))
+        depth = common_plane(pa, pb)[1]
+        return float(depth.max()), float(points[tets[grain == 0]][..., 2].min())
+
+    loose, _ = deepest(_config(tmp_path, CRUSH.replace("settle = true", "settle = false").replace("0.06, 0.02, 0.0201", "0.02, 0.02, 0.0602")))
+    cfg = _config(tmp_path, CRUSH.replace("0.06, 0.02, 0.0201", "0.02, 0.02, 0.0602"))
+    touching, floor = deepest(cfg)
+    assert loose < -2e-4  # the inscribed polyhedra of a coarse mesh leave a visible gap
+    assert abs(touching) < 1e-7  # settled: the closest tets touch (depth = -gap)
+    assert abs(floor) < 1e-12  # the bottom grain rests on the base
+
+
+def test_reduced_crush_stops_at_stop_force_in_balance(tmp_path):
+    """Check a 2-grain crush: the plate load rises, the run stops at the first step whose load reaches
+    stop_force, and base force plus side friction balance plate force plus weight within 10%."""
+    cfg = _config(tmp_path, CRUSH)
+    sim = gw.Simulation(cfg, out_dir=tmp_path / "out")
+    result = sim.run()
+    s = result.summary
+    assert s["stop_reason"] == "stop_force"
+    # the device recorded the first crossing at exactly the last step taken
+    assert int(sim.state.stop_step.numpy()[0]) == s["steps"] == int(sim.state.step_counter.numpy()[0])
+    assert s["final_plate_force"] >= 1000.0
+    np.testing.assert_allclose(s["peak_plate_force"], s["final_plate_force"])
+    history = gw.read_history(tmp_path / "out" / "history.csv")
+    force = history["plate_force"]
+    n = len(force)
+    assert force[: n // 3].max() < 0.5 * force[-1]  # it rises
+    assert np.all(np.diff(history["plate_displacement"]) > 0)
+    # vertical balance of the bed at the end (the measured forces of the last step)
+    support = s["final_base_force"] + s["final_side_force"]
+    np.testing.assert_allclose(support, s["final_plate_force"] + s["bed_weight"], rtol=0.10)
+    assert history["force_left"][-1] > 0.0
+    assert (tmp_path / "out" / "load_displacement.png").stat().st_size > 10_000
+
+
+def test_plate_stops_at_stop_displacement(tmp_path):
+    """Check that the plate travels stop_displacement (to within one step) and the run stops there."""
+    cfg = _config(
+        tmp_path,
+        CRUSH,
+        ["plate.stop_displacement=2.0e-4", "plate.velocity=0.5", "simulation.block_contact=false"],
+    )
+    sim = gw.Simulation(cfg)
+    s = sim.run().summary
+    assert s["stop_reason"] == "stop_displacement"
+    step_travel = 0.5 * s["dt"]
+    assert 2.0e-4 - 1e-9 <= s["final_plate_displacement"] < 2.0e-4 + step_travel * 1.01
+
+
+def test_polydisperse_packing_builds_two_templates(tmp_path):
+    """Check that a [packing] deposit with two diameters meshes both sizes and keeps their volumes."""
+    text = CRUSH.replace("centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]", "").replace("settle = true", "")
+    text += "[packing]\ncount = 4\ndiameters = [0.03, 0.04]\n"
+    text = text.replace("upper = [0.0802, 0.0402, 0.2]", "upper = [0.09, 0.09, 0.3]")
+    cfg = _config(tmp_path, text)
+    points, tets, grain, representatives, layout = build_grains(cfg)
+    assert len(representatives) == 2
+    d = layout["diameters"]
+    verts = points[tets]
+    vol = np.abs(np.einsum("ni,ni->n", verts[:, 1] - verts[:, 0], np.cross(verts[:, 2] - verts[:, 0], verts[:, 3] - verts[:, 0]))) / 6
+    per_grain = np.bincount(grain, weights=vol)
+    # an inscribed polyhedron holds less than its sphere; at 2.5-3.3 elements per diameter, 70-95%
+    ratio = per_grain / (np.pi / 6 * d**3)
+    assert np.all((ratio > 0.7) & (ratio <= 1.0)), ratio
+    assert per_grain[d == 0.04].min() > 1.5 * per_grain[d == 0.03].max()
+    assert layout["deposit"]["kinetic_ratio"] < 1e-4
+
+
+BAD = [
+    ("centers and packing", "[packing]\ncount = 3\n", "not both"),
+    ("packing without container", "[packing]\ncount = 3\n", "needs a [container]"),
+    ("unknown measuring wall", '[[measuring_points]]\nname = "m"\ncenter = [0, 0, 0]\nradius = 0.01\nwall = "roof"\n', "measuring_points[1].wall"),
+    ("inverted box", "", "container.upper[2]"),
+    ("negative plate speed", "", "plate.velocity"),
+]
+
+
+@pytest.mark.parametrize("name,extra,needle", BAD, ids=[b[0] for b in BAD])
+def test_bad_rig_config_exits_2(tmp_path, capsys, name, extra, needle):
+    """Check that rig mistakes (packing without box, unknown wall, inverted box, bad plate) exit 2 in one line."""
+    text = CRUSH + extra
+    if name == "packing without container":
+        text = text.replace("[container]\nlower = [0.0, 0.0, 0.0]\nupper = [0.0802, 0.0402, 0.2]\nfriction = 0.3\n", "")
+        text = text.replace("centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]", "").replace("settle = true", "")
+        text = text.replace('[[measuring_points]]\nname = "left"\ncenter = [0.02, 0.02, 0.0]\nradius = 0.012\n', "")
+    if name == "inverted box":
+        text = text.replace("upper = [0.0802, 0.0402, 0.2]", "upper = [0.0802, 0.0402, -0.2]")
+    if name == "negative plate speed":
+        text = text.replace("velocity = 0.05", "velocity = -0.05")
+    path = tmp_path / "bad.toml"
+    path.write_text(textwrap.dedent(text))
+    code = main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("granwarp: error:") and needle in err[0], err
