@@ -187,6 +187,8 @@ SCHEMA = {
     "output": {
         "frames": (integer_ge(0), 10),
         "beams_in_frames": (boolean, True),
+        # s of simulated time between checkpoints (DIR/checkpoint.npz); unset: only at the end
+        "checkpoint_interval": (positive, None),
     },
 }
 

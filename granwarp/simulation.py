@@ -13,7 +13,6 @@ Python API::
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from .errors import ConfigError
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .output import HistoryWriter, write_frame, write_json, write_pvd
 from .output import atomic_write_text
+from .progress import Progress
 from .solver import Solver
 
 HISTORY_COLUMNS = [
@@ -58,6 +58,9 @@ class RunResult:
 
     out_dir: Path | None
     summary: dict
+    #: True when the run stopped early on request (Ctrl-C / SIGTERM): a checkpoint was written and
+    #: ``summary`` holds only ``steps``, ``simulated_time``, ``duration`` and ``checkpoint``
+    interrupted: bool = False
 
 
 def material_from_config(m: dict) -> Material:
@@ -189,6 +192,20 @@ def beam_measures(model, state):
     return float(energy.numpy()[0]), stress.numpy()
 
 
+def block_damage(model, beam_intact) -> np.ndarray:
+    """(N,) float32: the fraction of each block's beams that are broken (0 for a block without beams)."""
+    bb = np.asarray(model.host["beam_blocks"], dtype=np.int64).reshape(-1, 2)
+    n = model.block_count
+    beams = np.bincount(bb.ravel(), minlength=n)
+    broken = np.bincount(bb[np.asarray(beam_intact) == 0].ravel(), minlength=n)
+    return (broken / np.maximum(beams, 1)).astype(np.float32)
+
+
+def _on_grid(steps: float, every: int) -> int:
+    """``steps`` rounded up to a whole number (>= 1) of ``every`` steps."""
+    return every * max(1, math.ceil(steps / every - 1e-9))
+
+
 def broken_fraction_by_height(model, beam_intact) -> dict:
     """Broken fraction of the beams whose rest midpoint lies in the bottom, middle, top third of the bed."""
     h = model.host
@@ -202,34 +219,6 @@ def broken_fraction_by_height(model, beam_intact) -> dict:
         sel = band == k
         out[name] = float(broken[sel].mean()) if sel.any() else 0.0
     return out
-
-
-class Progress:
-    """A progress line on stderr at most every ``interval`` seconds (off when quiet)."""
-
-    def __init__(self, total_steps, block_count, quiet=False, interval=2.0):
-        self.total = total_steps
-        self.blocks = block_count
-        self.quiet = quiet
-        self.interval = interval
-        self.last = 0.0
-
-    def update(self, step, sim_time, broken, stepping_seconds, force=False):
-        """Print a line if due; ``broken`` is a callable giving the broken-beam count (read only then)."""
-        if self.quiet:
-            return
-        now = time.perf_counter()
-        if not force and now - self.last < self.interval:
-            return
-        self.last = now
-        rate = step * self.blocks / stepping_seconds if stepping_seconds > 0 else 0.0
-        left = (self.total - step) * self.blocks / rate if rate > 0 else float("nan")
-        print(
-            f"step {step}/{self.total}  t={sim_time:.4g} s  broken {broken()}  "
-            f"{rate:.3g} tet-steps/s  left {left:.0f} s",
-            file=sys.stderr,
-            flush=True,
-        )
 
 
 class Simulation:
@@ -269,14 +258,65 @@ class Simulation:
         self.redos = 0
         self.step_count = 0
         self.time = 0.0
+        #: set (e.g. by a signal handler) to stop the run at the end of the current chunk of steps
+        self.stop_requested = False
+        #: True when the state came from a checkpoint (:func:`granwarp.checkpoint.resume_simulation`)
+        self.resumed = False
+        #: wall seconds spent stepping, over every part of a resumed run
+        self.stepping_seconds = 0.0
+        self.frame_index = 0
+        self._pvd = []
+        self._history_every = None
+        self._total_steps = None
+
+    # ------------------------------------------------------------------ run bookkeeping
+    def extra_state(self) -> dict:
+        """Scalar bookkeeping of the run (JSON-able dict) that a checkpoint saves next to the arrays and
+        :meth:`set_extra_state` puts back. Add keys here for new bookkeeping (both methods)."""
+        return {
+            "step": self.step_count,
+            "time": self.time,
+            "dt": self.dt,
+            "block_count": self.model.block_count,
+            "beam_count": self.model.beam_count,
+            "wall_count": self.model.wall_count,
+            "rebuilds": self.rebuilds,
+            "redos": self.redos,
+            "chunk_limit": getattr(self, "_chunk_limit", None),
+            "history_every": self._history_every,
+            "frame_index": self.frame_index,
+            "pvd": [[t, name] for t, name in self._pvd],
+            "stepping_seconds": self.stepping_seconds,
+        }
+
+    def set_extra_state(self, extra: dict):
+        """Restore what :meth:`extra_state` returned (the checkpoint loader calls it last)."""
+        self.step_count = int(extra["step"])
+        self.time = self.step_count * self.dt
+        self.rebuilds = int(extra["rebuilds"])
+        self.redos = int(extra["redos"])
+        if extra.get("chunk_limit") is not None:
+            self._chunk_limit = int(extra["chunk_limit"])
+        self._history_every = extra.get("history_every")
+        self.frame_index = int(extra["frame_index"])
+        self._pvd = [(float(t), str(name)) for t, name in extra["pvd"]]
+        self.stepping_seconds = float(extra["stepping_seconds"])
+
+    def stop_fraction(self) -> float:
+        """How far the run is toward its stop criterion, 0..1 (the progress bar shows it): the
+        fraction of ``simulation.duration`` simulated."""
+        total = self._total_steps or max(1, math.ceil(self.cfg["simulation"]["duration"] / self.dt - 1e-9))
+        return min(1.0, self.step_count / total)
 
     # ------------------------------------------------------------------ stepping
     def _steps(self, steps: int):
         for _ in range(steps):
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
-    def advance(self, steps: int):
-        """Advance ``steps`` steps of ``self.dt``.
+    def advance(self, steps: int) -> int:
+        """Advance ``steps`` steps of ``self.dt``; return the number of steps taken (fewer only when
+        :attr:`stop_requested` was set: the advance then ends after the current step or accepted
+        chunk, where an uninterrupted run would go on with the same state and chunk length).
 
         Without block contact this is a plain loop with no host reads. With it, the steps run in
         chunks; after each chunk the broad phase's motion watch is read once: if some vertex may have
@@ -284,11 +324,13 @@ class Simulation:
         a shorter chunk (nothing is missed); if a beam broke or the motion passed a quarter skin, the
         candidate list is rebuilt for the next chunk.
         """
+        done = 0
         if self.contacts is None:
-            self._steps(steps)
+            while done < steps and not self.stop_requested:
+                self.solver.step(self.state, self.state, self.control, None, self.dt)
+                done += 1
         else:
             broad = self.contacts.broad
-            done = 0
             while done < steps:
                 n = min(steps - done, self._chunk_limit)
                 self._backup.assign(self.state)
@@ -312,8 +354,11 @@ class Simulation:
                     self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate)))
                 else:
                     self._chunk_limit = min(4096, 2 * self._chunk_limit)
-        self.step_count += steps
+                if self.stop_requested:
+                    break
+        self.step_count += done
         self.time = self.step_count * self.dt
+        return done
 
     # ------------------------------------------------------------------ outputs
     def _frame(self, index):
@@ -328,6 +373,7 @@ class Simulation:
             "grain": model.host["block_grain"].astype(np.int32),
             "fragment": fragment_labels(model.block_count, model.host["beam_blocks"], intact).astype(np.int32),
             "velocity": state.block_velocity.numpy().astype(np.float64),
+            "damage": block_damage(model, intact),
         }
         lines = points = None
         if self.cfg["output"]["beams_in_frames"] and model.beam_count:
@@ -335,27 +381,55 @@ class Simulation:
             points = model.host["block_rest_position"] + u
         name = f"frames/frame_{index:05d}.vtu"
         write_frame(self.out_dir / name, verts, data, lines, points)
-        self._pvd.append((self.time, name))
+        self._pvd = [e for e in self._pvd if e[1] != name] + [(self.time, name)]
         write_pvd(self.out_dir / "frames.pvd", self._pvd)
 
     def run(self) -> RunResult:
-        """Run to ``simulation.duration``; write outputs into ``out_dir`` when given."""
+        """Run to ``simulation.duration``; write outputs into ``out_dir`` when given.
+
+        A resumed simulation (:func:`granwarp.checkpoint.resume_simulation`) appends to
+        ``history.csv`` and ``frames.pvd``. ``DIR/checkpoint.npz`` is written every
+        ``output.checkpoint_interval`` and at the end; when :attr:`stop_requested` is set the run stops
+        at the end of the current chunk, writes the checkpoint and returns ``interrupted=True``.
+        Frames and checkpoints fall on history rows (whole numbers of output intervals), so they
+        never change where the contact chunks end (see :mod:`granwarp.checkpoint`).
+        """
+        from .checkpoint import (
+            CHECKPOINT_NAME,
+            remove_stale_temporaries,
+            save_checkpoint,
+            trim_history,
+        )
+
         cfg, model = self.cfg, self.model
         sim = cfg["simulation"]
         dt = self.dt
         total = max(1, int(math.ceil(sim["duration"] / dt - 1e-9)))
-        interval = sim["output_interval"] or sim["duration"] / 100.0
-        every = max(1, int(round(interval / dt)))
+        self._total_steps = total
+        if self.resumed and self.step_count >= total:
+            raise ConfigError(
+                f"simulation.duration = {sim['duration']:g} s: the run already reached t = {self.time:.6g} s "
+                f"(step {self.step_count}); pass --set simulation.duration=... beyond it to go on"
+            )
+        if sim["output_interval"] is not None or self._history_every is None:
+            interval = sim["output_interval"] or sim["duration"] / 100.0
+            self._history_every = max(1, int(round(interval / dt)))
+        every = self._history_every
         frames = cfg["output"]["frames"]
-        frame_every = max(1, total // frames) if frames else 0
+        frame_every = _on_grid(total / frames, every) if frames else 0
+        interval = cfg["output"]["checkpoint_interval"]
+        checkpoint_every = _on_grid(interval / dt, every) if interval else 0
         out = self.out_dir
         history = None
-        self._pvd = []
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
             (out / "frames").mkdir(exist_ok=True)
             atomic_write_text(out / "config.toml", config_mod.dumps(cfg))
-            history = HistoryWriter(out / "history.csv", HISTORY_COLUMNS)
+            if self.resumed:
+                remove_stale_temporaries(out)
+                trim_history(out / "history.csv", self.step_count)
+                write_pvd(out / "frames.pvd", self._pvd)
+            history = HistoryWriter(out / "history.csv", HISTORY_COLUMNS, append=self.resumed)
 
         def record():
             if history is not None:
@@ -365,34 +439,53 @@ class Simulation:
                     row["contacts"], row["max_overlap"] = self.contacts.read_stats()
                 history.write(row)
 
-        progress = Progress(total, model.block_count, quiet=self.quiet)
-        record()
-        if out is not None and frames:
-            self._frame(0)
-        frame_index = 1
-        stepping = 0.0
+        progress = Progress(model.block_count, self.stop_fraction, quiet=self.quiet)
+        if not self.resumed:
+            self._pvd = []
+            self.frame_index = 0
+            record()
+            if out is not None and frames:
+                self._frame(self.frame_index)
+                self.frame_index += 1
+        session_start = self.stepping_seconds
+        progress.start(self.step_count)
+        interrupted = False
         try:
             while self.step_count < total:
-                next_events = [total, (self.step_count // every + 1) * every]
-                if frame_every:
-                    next_events.append((self.step_count // frame_every + 1) * frame_every)
-                n = min(next_events) - self.step_count
+                target = min(total, (self.step_count // every + 1) * every)
                 t0 = time.perf_counter()
-                self.advance(n)
+                self.advance(target - self.step_count)
                 wp.synchronize_device(model.device)
-                stepping += time.perf_counter() - t0
-                if self.step_count % every == 0 or self.step_count == total:
+                self.stepping_seconds += time.perf_counter() - t0
+                if self.step_count == target:
                     record()
-                if out is not None and frame_every and (self.step_count % frame_every == 0 or self.step_count == total):
-                    if not self._pvd or self._pvd[-1][0] != self.time:
-                        self._frame(frame_index)
-                        frame_index += 1
+                    if out is not None and frame_every and (self.step_count % frame_every == 0 or self.step_count == total):
+                        if not self._pvd or self._pvd[-1][0] != self.time:
+                            self._frame(self.frame_index)
+                            self.frame_index += 1
+                    if out is not None and checkpoint_every and self.step_count % checkpoint_every == 0 and self.step_count < total:
+                        save_checkpoint(out / CHECKPOINT_NAME, self)
                 progress.update(
-                    self.step_count, self.time, lambda: int(model.beam_count - self.state.beam_intact.numpy().sum()), stepping
+                    self.step_count,
+                    self.time,
+                    self.stepping_seconds - session_start,
+                    lambda: int(model.beam_count - self.state.beam_intact.numpy().sum()),
                 )
+                if self.stop_requested and self.step_count < total:
+                    interrupted = True
+                    break
+            progress.update(self.step_count, self.time, self.stepping_seconds - session_start, None, force=True)
         finally:
             if history is not None:
                 history.close()
+            progress.close()
+        if out is not None:
+            save_checkpoint(out / CHECKPOINT_NAME, self)
+        if interrupted:
+            summary = {"steps": self.step_count, "simulated_time": self.time, "duration": sim["duration"],
+                       "checkpoint": str(out / CHECKPOINT_NAME) if out is not None else None}
+            return RunResult(out, summary, interrupted=True)
+        stepping = self.stepping_seconds
         intact = self.state.beam_intact.numpy()
         summary = {
             "version": __version__,
