@@ -8,7 +8,7 @@ Headless (matplotlib Agg), vectorized numpy, 2D after projection:
    other side (the shared face of the beam's two tets is the face opposite the vertex farthest from
    the neighbour), so fragment surfaces and crack faces show and the inside of a fragment does not;
 3. drop the faces turned away from the camera (every fragment surface is closed), shade each face
-   by Lambert's law (``0.35 + 0.65 max(0, n . l)`` times its colour), sort back to front (painter's
+   by Lambert's law (``0.4 + 0.6 max(0, n . l)`` times its colour), sort back to front (painter's
    algorithm) and draw them as one ``PolyCollection`` in an orthographic view;
 4. walls of ``config.toml`` whose inner side faces the camera are drawn behind the blocks, and
    ``--beams`` overlays the intact beams as lines between block centroids.
@@ -252,7 +252,7 @@ def render_frame(
     tri, block, normal = tri[facing], block[facing], normal[facing]
     light = -forward + 0.6 * up - 0.35 * right
     light /= np.linalg.norm(light)
-    shade = 0.35 + 0.65 * np.clip(normal @ light, 0.0, 1.0)
+    shade = 0.4 + 0.6 * np.clip(normal @ light, 0.0, 1.0)
 
     cmap = norm = None
     if color in ("grain", "fragment"):
@@ -277,7 +277,10 @@ def render_frame(
     dpi = 100
     fig = plt.figure(figsize=(width / dpi, height / dpi), dpi=dpi)
     has_bar = color in ("damage", "velocity")
-    ax = fig.add_axes([0.02, 0.03, 0.80 if has_bar else 0.96, 0.86])
+    font = float(np.clip(min(width, 1.4 * height) / 100.0, 6.0, 12.0))  # points
+    line = 1.45 * font * dpi / 72.0 / height  # one text line, in figure height
+    ax_w, ax_h = (0.80 if has_bar else 0.96), 1.0 - 3.6 * line - 0.02
+    ax = fig.add_axes([0.02, 0.02, ax_w, ax_h])
     ax.set_axis_off()
     ax.set_aspect("equal")
 
@@ -299,27 +302,31 @@ def render_frame(
         ax.add_collection(LineCollection(seg_xy, colors=[(0.1, 0.1, 0.15, 0.8)], linewidths=0.5, zorder=2))
 
     cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-    aspect = (0.80 if has_bar else 0.96) * width / (0.86 * height)  # of the axes box, width / height
+    aspect = ax_w * width / (ax_h * height)  # of the axes box, width / height
     half_w = 0.54 * max(x1 - x0, (y1 - y0) * aspect, 1e-9)
     half_h = half_w / aspect
     ax.set_xlim(cx - half_w, cx + half_w)
     ax.set_ylim(cy - half_h, cy + half_h)
 
-    title = f"{run_dir.name}   frame {index}   t = {_time_text(t)}"
+    heading = f"{run_dir.name}   frame {index}   t = {_time_text(t)}"
+    facts = []
     total = len(rest_beams) if rest_beams is not None else None
     if total:
-        title += f"   broken {100.0 * (1.0 - len(intact) / total):.1f}% of {total} beams"
+        facts.append(f"broken {100.0 * (1.0 - len(intact) / total):.1f}% of {total} beams")
     if "fragment" in fields or color == "fragment":
         frags = len(np.unique(values)) if color == "fragment" else len(np.unique(fields["fragment"]))
-        title += f"   {frags} fragment{'s' if frags != 1 else ''}"
-    fig.suptitle(title, fontsize=11, y=0.965)
-    fig.text(0.5, 0.915, f"{n} blocks, colour: {_color_text(color)}, view: {view}" + (", intact beams" if beams else ""),
-             ha="center", fontsize=9, color="0.35")
+        facts.append(f"{frags} fragment{'s' if frags != 1 else ''}")
+    top = 1.0 - 0.4 * line
+    fig.text(0.5, top, heading, ha="center", va="top", fontsize=font, weight="bold")
+    fig.text(0.5, top - line, ",  ".join(facts), ha="center", va="top", fontsize=font)
+    detail = f"{n} blocks, colour: {_color_text(color)}, view: {view}" + (", intact beams" if beams else "")
+    fig.text(0.5, top - 2.0 * line, detail, ha="center", va="top", fontsize=0.8 * font, color="0.4")
     if has_bar:
-        cax = fig.add_axes([0.86, 0.18, 0.025, 0.6])
+        cax = fig.add_axes([0.86, 0.15, 0.025, 0.6 * ax_h])
         sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
         bar = fig.colorbar(sm, cax=cax)
-        bar.set_label("broken fraction of the block's beams" if color == "damage" else "speed (m/s)")
+        bar.ax.tick_params(labelsize=0.8 * font)
+        bar.set_label("broken fraction of the block's beams" if color == "damage" else "speed (m/s)", fontsize=0.85 * font)
 
     out_path = _out_path(run_dir, out, index, color)
     out_path.parent.mkdir(parents=True, exist_ok=True)
