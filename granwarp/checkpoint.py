@@ -322,10 +322,11 @@ def resume_simulation(run_dir, overrides=(), quiet=True):
     return sim
 
 
-def trim_history(path, step: int) -> int:
+def trim_history(path, step: int, columns=None) -> int:
     """Keep the header and the rows of ``path`` (history.csv) with ``step`` column <= ``step`` (rows a
     killed run wrote after its last checkpoint, and a half-written last line, are dropped); rewritten
-    atomically. Returns the number of rows kept."""
+    atomically. ``columns``: the header the file must have (refused otherwise, since appended rows
+    would not line up). Returns the number of rows kept."""
     path = Path(path)
     if not path.is_file():
         return 0
@@ -334,6 +335,11 @@ def trim_history(path, step: int) -> int:
     if not rows:
         return 0
     header = rows[0]
+    if columns is not None and header != list(columns):
+        raise CheckpointError(
+            f"{path} has the columns {','.join(header)}; this granwarp writes {','.join(columns)}: "
+            "resume with the granwarp that started the run"
+        )
     if "step" not in header:
         raise CheckpointError(f"{path} has no 'step' column; it is not a granwarp history")
     k = header.index("step")

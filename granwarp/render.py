@@ -228,6 +228,7 @@ def render_frame(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Rectangle
 
     run_dir = Path(run_dir)
     if color not in COLORS:
@@ -287,10 +288,11 @@ def render_frame(
     for point, wall_normal in _walls(run_dir):
         if wall_normal @ forward < -1e-6:  # its inside faces the camera: it lies behind the bed
             quad = _wall_quad(point, wall_normal, lo, hi)
-            ax.add_collection(
-                PolyCollection([np.stack([quad @ right, quad @ up], axis=1)], facecolors=[(0.86, 0.86, 0.84)],
-                               edgecolors=[(0.6, 0.6, 0.58)], linewidths=0.8, zorder=0)
-            )
+            wall = PolyCollection([np.stack([quad @ right, quad @ up], axis=1)], facecolors=[(0.88, 0.88, 0.86)],
+                                  edgecolors=[(0.62, 0.62, 0.6)], linewidths=0.8, zorder=0)
+            ax.add_collection(wall)
+            # let the wall run under the colour bar rather than stop at the axes' edge
+            wall.set_clip_path(Rectangle((0.0, 0.0), 1.0, 0.02 + ax_h, transform=fig.transFigure))
     alpha = 0.45 if beams else 1.0
     faces = PolyCollection(xy, facecolors=np.column_stack([rgb, np.full(len(rgb), alpha)]), edgecolors="none",
                            antialiaseds=False, zorder=1)

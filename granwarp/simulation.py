@@ -8,6 +8,11 @@ Python API::
     result = sim.run()
     print(result.summary["broken_beams"], result.summary["tet_steps_per_second"])
     history = gw.read_history(result.out_dir / "history.csv")
+
+A run writes ``DIR/checkpoint.npz`` at its end (and every ``output.checkpoint_interval``);
+:func:`granwarp.checkpoint.resume_simulation` continues it exactly. Setting
+:attr:`Simulation.stop_requested` (the CLI's SIGINT/SIGTERM handler does) stops a run at the end of
+its current chunk of steps, with a checkpoint.
 """
 
 from __future__ import annotations
@@ -424,11 +429,12 @@ class Simulation:
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
             (out / "frames").mkdir(exist_ok=True)
-            atomic_write_text(out / "config.toml", config_mod.dumps(cfg))
             if self.resumed:
+                trim_history(out / "history.csv", self.step_count, HISTORY_COLUMNS)
                 remove_stale_temporaries(out)
-                trim_history(out / "history.csv", self.step_count)
-                write_pvd(out / "frames.pvd", self._pvd)
+                if self._pvd or (out / "frames.pvd").exists():
+                    write_pvd(out / "frames.pvd", self._pvd)
+            atomic_write_text(out / "config.toml", config_mod.dumps(cfg))
             history = HistoryWriter(out / "history.csv", HISTORY_COLUMNS, append=self.resumed)
 
         def record():
@@ -438,6 +444,9 @@ class Simulation:
                 if self.contacts is not None:
                     row["contacts"], row["max_overlap"] = self.contacts.read_stats()
                 history.write(row)
+
+        def broken():
+            return int(model.beam_count - self.state.beam_intact.numpy().sum())
 
         progress = Progress(model.block_count, self.stop_fraction, quiet=self.quiet)
         if not self.resumed:
@@ -465,16 +474,11 @@ class Simulation:
                             self.frame_index += 1
                     if out is not None and checkpoint_every and self.step_count % checkpoint_every == 0 and self.step_count < total:
                         save_checkpoint(out / CHECKPOINT_NAME, self)
-                progress.update(
-                    self.step_count,
-                    self.time,
-                    self.stepping_seconds - session_start,
-                    lambda: int(model.beam_count - self.state.beam_intact.numpy().sum()),
-                )
+                progress.update(self.step_count, self.time, self.stepping_seconds - session_start, broken)
                 if self.stop_requested and self.step_count < total:
                     interrupted = True
                     break
-            progress.update(self.step_count, self.time, self.stepping_seconds - session_start, None, force=True)
+            progress.update(self.step_count, self.time, self.stepping_seconds - session_start, broken, force=True)
         finally:
             if history is not None:
                 history.close()

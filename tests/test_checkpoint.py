@@ -270,6 +270,19 @@ def test_bad_resume_is_refused(tiny_run, tmp_path, capsys, name, extra, message)
     assert len(err.splitlines()) == 1 and err.startswith("granwarp: error: ") and message in err, err
 
 
+def test_history_of_other_columns_is_refused(tiny_run, tmp_path, capsys):
+    """Check that a history.csv whose header differs from the columns written now is refused (rows would not line up)."""
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    text = (run / "history.csv").read_text()
+    (run / "history.csv").write_text(text.replace("time,step,", "time,step,extra,", 1))
+    capsys.readouterr()
+    assert main(["run", "--resume", str(run), "--quiet", "--set", "simulation.duration=4e-7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "has the columns" in err, err
+    assert "duration = 2e-07" in (run / "config.toml").read_text(), "nothing rewritten before the refusal"
+
+
 def test_model_that_differs_from_the_checkpoint_is_refused(tiny_run, tmp_path):
     """Load a checkpoint into a model of other size and check the one-line ConfigError names the block counts."""
     path = tmp_path / "other.toml"
