@@ -127,3 +127,24 @@ def test_boundary_faces_drop_the_glued_face():
     # the winding agrees with the normal
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     assert np.all(np.einsum("fi,fi->f", cross, normal) > 0)
+
+
+def test_render_all_makes_a_video_with_ffmpeg(run_dir, tmp_path, monkeypatch):
+    """Put a stand-in ffmpeg on PATH and check --all calls it on the numbered images and reports the MP4."""
+    import os
+    import stat
+
+    from granwarp.render import render_run
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    log = tmp_path / "ffmpeg_args.txt"
+    fake = bin_dir / "ffmpeg"
+    fake.write_text(f'#!/bin/sh\necho "$@" > {log}\nfor last; do :; done\n: > "$last"\n')
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    paths, video = render_run(run_dir, color="damage", out=tmp_path / "seq", size=(320, 240))
+    assert video == tmp_path / "seq" / "damage.mp4" and video.is_file()
+    args = log.read_text().split()
+    assert args[args.index("-i") + 1] == str(tmp_path / "seq" / "frame_%05d.png")
+    assert [p.name for p in paths] == [f"frame_{k:05d}.png" for k in range(len(paths))]
