@@ -10,6 +10,9 @@ What it holds (npz keys; arrays are plain numpy, no pickles):
   ``granwarp_version``, ``config`` (the resolved TOML text of the run that wrote it);
 - ``state/<name>`` for every name in :attr:`granwarp.model.State.array_names`;
 - ``control/gravity``, ``control/wall_velocity``;
+- ``model/block_rest_position`` (N,3) float64 and ``model/beam_blocks`` (B,2): the model the state
+  belongs to, compared with the rebuilt one on resume (same positions to 1e-6 of the bed size, same
+  beams), so a mesh or packing that came out differently is refused rather than silently misused;
 - block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/stats`` and the
   broad phase's candidate slots and motion watch (``broad/candidate_block``, ``candidate_count``,
   ``build_displacement``, ``build_orientation``, ``build_beam_intact``, ``block_fragment``, ``watch``,
@@ -93,6 +96,8 @@ def checkpoint_arrays(sim) -> dict:
     }
     for name in sim.state.array_names:
         data[f"state/{name}"] = getattr(sim.state, name).numpy()
+    data["model/block_rest_position"] = np.asarray(sim.model.host["block_rest_position"], dtype=np.float64)
+    data["model/beam_blocks"] = np.asarray(sim.model.host["beam_blocks"], dtype=np.int64).reshape(-1, 2)
     data["control/gravity"] = sim.control.gravity.numpy()
     data["control/wall_velocity"] = sim.control.wall_velocity.numpy()
     contacts = sim.contacts
@@ -199,6 +204,22 @@ def _need(data, path, key):
     return data[key]
 
 
+def _check_same_model(path, data, model):
+    """Refuse (ConfigError) when the rebuilt model's rest positions or beams differ from the checkpoint's."""
+    rest = np.asarray(model.host["block_rest_position"], dtype=np.float64)
+    beams = np.asarray(model.host["beam_blocks"], dtype=np.int64).reshape(-1, 2)
+    saved_rest = _need(data, path, "model/block_rest_position")
+    saved_beams = _need(data, path, "model/beam_blocks")
+    size = float(np.ptp(rest, axis=0).max()) if len(rest) else 0.0
+    if saved_rest.shape != rest.shape or not np.allclose(saved_rest, rest, rtol=0.0, atol=1e-6 * max(size, 1e-12)):
+        raise ConfigError(
+            f"checkpoint {path}: the rebuilt blocks lie elsewhere than the checkpointed ones (another mesh, "
+            "mesh cache, seed or packing); resume where the same mesh comes out, or rerun"
+        )
+    if saved_beams.shape != beams.shape or not np.array_equal(saved_beams, beams):
+        raise ConfigError(f"checkpoint {path}: the rebuilt model's beams differ from the checkpointed ones; rerun")
+
+
 def load_checkpoint(path, sim, data=None):
     """Restore ``sim`` (a freshly built :class:`granwarp.simulation.Simulation` of the same model) from
     the checkpoint at ``path`` (or from ``data``, a :func:`read_checkpoint` result): state, control,
@@ -215,6 +236,7 @@ def load_checkpoint(path, sim, data=None):
                 f"checkpoint {path} holds {saved} {key.split('_')[0]}s but the rebuilt model has {have}: "
                 "the grains, mesh or walls changed since it was written (same config, seed and mesh needed)"
             )
+    _check_same_model(path, data, model)
     if extra.get("dt") != sim.dt:
         raise ConfigError(
             f"simulation.dt: the checkpoint ran with dt = {extra.get('dt')!r} s, the rebuilt model gives "
@@ -283,8 +305,9 @@ def check_resume_config(saved_text: str, cfg: dict, path) -> None:
                     f"a resume may change only {', '.join(_free_names())}; start a new run for other changes"
                 )
         elif a != b:
+            name = f"[[{section}]]" if isinstance(a, list) or isinstance(b, list) else f"[{section}]"
             raise ConfigError(
-                f"[[{section}]] differs from the checkpointed run's: a resume may change only "
+                f"{name} differs from the checkpointed run's: a resume may change only "
                 f"{', '.join(_free_names())}; start a new run for other changes"
             )
 

@@ -291,3 +291,11 @@ def test_model_that_differs_from_the_checkpoint_is_refused(tiny_run, tmp_path):
     with pytest.raises(ConfigError, match="blocks but the rebuilt model has") as info:
         ck.load_checkpoint(tiny_run / ck.CHECKPOINT_NAME, sim)
     assert "\n" not in str(info.value)
+
+
+def test_model_that_lies_elsewhere_is_refused(tiny_run, tmp_path):
+    """Move the rebuilt blocks (as another mesh or packing of the same size would) and check the resume is refused."""
+    sim = Simulation(load_config(tiny_run / "config.toml"))
+    sim.model.host["block_rest_position"] = sim.model.host["block_rest_position"] + 1e-4
+    with pytest.raises(ConfigError, match="lie elsewhere"):
+        ck.load_checkpoint(tiny_run / ck.CHECKPOINT_NAME, sim)
