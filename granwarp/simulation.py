@@ -287,6 +287,17 @@ def diagnostics(model, state) -> dict:
     return out
 
 
+def wall_overlap(model, state) -> float:
+    """Deepest penetration (m) of any block vertex into any wall plane of a state (0 when none)."""
+    if model.wall_count == 0:
+        return 0.0
+    verts = block_world_vertices(model, state.block_displacement.numpy(), state.block_orientation.numpy()).reshape(-1, 3)
+    points = state.wall_position.numpy().astype(np.float64)
+    normals = model.host["wall_normal"]
+    signed = np.einsum("vk,wk->vw", verts, normals) - np.einsum("wk,wk->w", points, normals)[None, :]
+    return float(max(0.0, -signed.min()))
+
+
 def beam_measures(model, state):
     """Elastic energy of the intact beams (J) and (B,2) numpy (tensile, shear) stress per beam (Pa)."""
     from .kernels.beam import launch_beam_measure
@@ -709,6 +720,7 @@ class Simulation:
         }
         summary.update({k: v for k, v in diagnostics(model, self.state).items() if k.startswith("energy")})
         summary["stop_reason"] = stop_reason
+        summary["max_wall_overlap"] = wall_overlap(model, self.state)
         if self.rig.active:
             final = self.rig.readings(self.state, 0.0)
             summary.update(
