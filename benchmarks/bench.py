@@ -1,0 +1,411 @@
+"""Speed and memory of one crush-bed step (issue 7): tet-steps per second, ms per step by stage,
+device memory per block.
+
+A bed of ``--grains`` spheres of ``--diameter`` m meshed at ``--mesh-size`` m is deposited into a
+square box (``ceil(sqrt(N / 4))`` grains wide, so about four layers), lowered onto itself
+(``grains.settle``) and loaded by a plate moving down at ``--plate-velocity`` m/s (mass scaling 100,
+local damping 0.3, concrete, breakable beams, block contact on). After ``--warmup`` steps (the plate
+is then pressing on the bed) ``--steps`` steps are timed as a run takes them (``Simulation.advance``:
+contact chunks, rebuilds, CUDA graph replay on cuda), then a separate instrumented pass of the same
+length synchronizes around every kernel launch and every contact rebuild for the breakdown.
+
+    python benchmarks/bench.py --device cpu --grains 3 --mesh-size 0.005 --steps 100 --json out/bench.json
+    python benchmarks/bench.py --device cuda:0 --grains 1000 --mesh-size 0.005 --steps 500
+
+Meshes come from the mesh cache (``$GRANWARP_CACHE``, default ``~/.cache/granwarp``) when gmsh is
+absent. Nothing is written but the optional JSON file. Exit code 2 on a bad argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+wp.config.quiet = True
+if hasattr(wp, "LOG_ERROR"):  # Warp >= 1.19 logs by level
+    wp.config.log_level = wp.LOG_ERROR
+
+#: kernel name (``kernel.key``) -> stage of the table
+KERNEL_STAGE = {
+    "beam_forces_kernel": "beams",
+    "wall_contact_kernel": "wall_contact",
+    "contact_filter_kernel": "narrow_filter",
+    "block_contact_kernel": "narrow_common_plane",
+    "motion_kernel": "skin_watch",
+    "beam_change_kernel": "skin_watch",
+    "integrate_blocks_kernel": "integration",
+    "plate_monitor_kernel": "plate_walls",
+    "count_step_kernel": "plate_walls",
+    "advance_walls_kernel": "plate_walls",
+}
+
+#: (key in stage_ms, label in the table); "narrow_phase" is the sum of its two parts
+STAGES = [
+    ("broad_phase", "broad phase (contact rebuilds)"),
+    ("skin_watch", "broad phase: skin watch (every step)"),
+    ("narrow_phase", "narrow phase (filter + common plane)"),
+    ("narrow_filter", "  contact filter"),
+    ("narrow_common_plane", "  common plane + contact law"),
+    ("contact_forces", "contact forces"),
+    ("beams", "beams"),
+    ("wall_contact", "wall contact"),
+    ("integration", "integration"),
+    ("plate_walls", "plate monitor + wall motion"),
+    ("bookkeeping", "bookkeeping (saves, host reads, memsets)"),
+]
+
+
+class UsageError(Exception):
+    """A bad command-line argument (exit code 2)."""
+
+
+def box_for(grains: int, diameter: float):
+    """Inner bounds ``(lower, upper)`` (m) of the square box for ``grains`` spheres of ``diameter`` m:
+    ``ceil(sqrt(grains / 4))`` grains wide (plus 2%), as high as the loose lattice plus two grains."""
+    across = max(1, math.ceil(math.sqrt(grains / 4.0)))
+    side = across * diameter * 1.02
+    layers = math.ceil(grains / across**2)
+    return [0.0, 0.0, 0.0], [side, side, (1.15 * layers + 2.0) * diameter]
+
+
+def bed_config(grains: int, diameter: float, mesh_size: float, device: str, plate_velocity: float = 0.5, seed: int = 1) -> dict:
+    """The raw (unvalidated) configuration dict of the benchmark bed."""
+    lower, upper = box_for(grains, diameter)
+    return {
+        "simulation": {
+            "device": device,
+            "dt": "auto",
+            "duration": 1.0,  # s: never reached, the harness calls advance() itself
+            "mass_scaling": 100.0,
+            "damping": 0.3,
+            "seed": seed,
+        },
+        "material": {"density": 2400.0, "young": 30.0e9, "poisson": 0.2, "tensile_strength": 3.0e6,
+                     "shear_strength": 9.0e6, "friction": 0.5, "restitution": 0.5},
+        "grains": {"shape": "sphere", "diameter": diameter, "mesh_size": mesh_size, "settle": True},
+        "container": {"kind": "box", "lower": lower, "upper": upper, "friction": 0.3},
+        "packing": {"kind": "deposit", "count": grains},
+        "plate": {"axis": "z", "velocity": plate_velocity, "friction": 0.3},
+        "output": {"frames": 0},
+    }
+
+
+def _arrays_of(obj):
+    """Warp arrays held as attributes of ``obj`` (one level into lists, tuples and dicts)."""
+    for value in vars(obj).values():
+        items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else (value,)
+        for a in items:
+            if isinstance(a, wp.array):
+                yield a
+
+
+def held_array_bytes(sim) -> int:
+    """Bytes of every Warp array held by the model, state, backup state, control, contacts and
+    broad phase of ``sim`` (views counted once: the union of the address ranges). The broad
+    phase's hash grid and Warp's own scratch are native allocations, not counted."""
+    owners = [sim.model, sim.state, sim._backup, sim.control, sim]
+    if sim.contacts is not None:
+        owners += [sim.contacts, sim.contacts.broad]
+    spans = sorted({(a.ptr, a.ptr + a.capacity) for o in owners for a in _arrays_of(o) if a.ptr})
+    total, end = 0, 0
+    for lo, hi in spans:
+        if hi > end:
+            total += hi - max(lo, end)
+            end = hi
+    return int(total)
+
+
+def plate_load(sim) -> float:
+    """Force of the bed on the plate (N) in the last step (one host read)."""
+    k = sim.model.plate_wall
+    if k < 0:
+        return 0.0
+    force = sim.state.wall_force.numpy()[k].astype(np.float64)
+    return float(-np.dot(force, sim.model.host["wall_normal"][k]))
+
+
+def auto_warmup(cfg, sim) -> int:
+    """Warm-up steps for the plate's load to reach the base: the time a compression wave
+    (speed ``sqrt(E / (rho mass_scaling))``) takes to cross the bed height 1.5 times, at least 50."""
+    m = cfg["material"]
+    speed = math.sqrt(m["young"] / (m["density"] * cfg["simulation"]["mass_scaling"]))
+    height = float(np.ptp(sim.model.host["points"][:, 2]))
+    return max(50, math.ceil(1.5 * height / speed / sim.dt))
+
+
+def timed_pass(sim, steps: int):
+    """``steps`` steps of ``sim.advance`` without CUDA graphs, synchronizing around every kernel
+    launch and every contact rebuild. Returns ``(seconds, {kernel: s}, {kernel: launches},
+    rebuild seconds, contact samples)``; a rebuild's kernels count as the rebuild."""
+    dev = sim.model.device
+    per_kernel = collections.defaultdict(float)
+    launches = collections.Counter()
+    rebuild = [0.0]
+    samples = []
+    inside_build = [False]
+    orig_launch = wp.launch
+    contacts = sim.contacts
+
+    def launch(kernel, *args, **kw):
+        if inside_build[0]:
+            return orig_launch(kernel, *args, **kw)
+        wp.synchronize_device(dev)
+        t0 = time.perf_counter()
+        r = orig_launch(kernel, *args, **kw)
+        wp.synchronize_device(dev)
+        per_kernel[kernel.key] += time.perf_counter() - t0
+        launches[kernel.key] += 1
+        return r
+
+    patched = []
+    if contacts is not None:
+        orig_build = contacts.build
+        orig_watch = contacts.broad.read_watch
+
+        def build(state):
+            wp.synchronize_device(dev)
+            inside_build[0] = True
+            t0 = time.perf_counter()
+            try:
+                return orig_build(state)
+            finally:
+                wp.synchronize_device(dev)
+                rebuild[0] += time.perf_counter() - t0
+                inside_build[0] = False
+
+        def read_watch():
+            out = orig_watch()
+            samples.append(contacts.read_stats()[0])
+            return out
+
+        contacts.build = build
+        contacts.broad.read_watch = read_watch
+        patched = [(contacts, "build"), (contacts.broad, "read_watch")]
+    use_graph = sim._use_graph
+    sim._use_graph = False
+    wp.launch = launch
+    try:
+        wp.synchronize_device(dev)
+        t0 = time.perf_counter()
+        done = sim.advance(steps)
+        wp.synchronize_device(dev)
+        seconds = time.perf_counter() - t0
+    finally:
+        wp.launch = orig_launch
+        sim._use_graph = use_graph
+        for obj, name in patched:
+            delattr(obj, name)  # back to the class's method
+    if done != steps:
+        raise RuntimeError(f"the instrumented pass took {done} of {steps} steps")
+    return seconds, dict(per_kernel), dict(launches), rebuild[0], samples
+
+
+def stage_breakdown(steps, seconds, per_kernel, rebuild_s):
+    """ms per step by stage (dict, keys of :data:`STAGES`; ``contact_forces`` is None: the contact
+    law is fused into the common-plane kernel) and the per-kernel ms per step."""
+    ms = {key: 0.0 for key, _ in STAGES}
+    ms["contact_forces"] = None
+    kernels = {}
+    other = 0.0
+    for key, s in per_kernel.items():
+        kernels[key] = s / steps * 1e3
+        stage = KERNEL_STAGE.get(key)
+        if stage is None:
+            other += s
+        else:
+            ms[stage] += s / steps * 1e3
+    ms["broad_phase"] = rebuild_s / steps * 1e3
+    ms["narrow_phase"] = ms["narrow_filter"] + ms["narrow_common_plane"]
+    attributed = sum(v for k, v in ms.items() if v is not None and k not in ("narrow_phase", "bookkeeping"))
+    ms["bookkeeping"] = max(0.0, seconds / steps * 1e3 - attributed)
+    ms["unmapped_kernels"] = other / steps * 1e3
+    return ms, kernels
+
+
+def device_memory(dev):
+    """``(current, high)`` bytes of the CUDA memory pool, or None where there is no pool."""
+    if not dev.is_cuda:
+        return None
+    if not wp.is_mempool_enabled(dev):
+        return None
+    return int(wp.get_mempool_used_mem_current(dev)), int(wp.get_mempool_used_mem_high(dev))
+
+
+def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print):
+    """Build the bed, warm up, time ``steps`` steps and break them down. Returns the result dict
+    (the JSON's content)."""
+    import granwarp as gw
+    from granwarp import config as config_mod
+
+    cfg = config_mod.validate(bed_config(grains, diameter, mesh_size, device, plate_velocity, seed))
+    dev = wp.get_device(device)
+    wp.synchronize_device(dev)
+    mem_before = device_memory(dev)
+    t0 = time.perf_counter()
+    sim = gw.Simulation(cfg)
+    setup_s = time.perf_counter() - t0
+    model = sim.model
+    if warmup == "auto":
+        warmup = auto_warmup(cfg, sim)
+    log(f"built {model.block_count} blocks, {model.beam_count} beams of {grains} grains in {setup_s:.1f} s "
+        f"(dt {sim.dt:.3g} s); warm-up {warmup} steps")
+    t0 = time.perf_counter()
+    sim.advance(warmup)
+    wp.synchronize_device(dev)
+    warm_s = time.perf_counter() - t0
+    load_start = plate_load(sim)
+    if load_start <= 0.0:
+        log("warning: the plate does not press on the bed yet after the warm-up; raise --warmup")
+    rebuilds0, redos0 = sim.rebuilds, sim.redos
+    t0 = time.perf_counter()
+    sim.advance(steps)
+    wp.synchronize_device(dev)
+    wall = time.perf_counter() - t0
+    rebuilds, redos = sim.rebuilds - rebuilds0, sim.redos - redos0
+    active_end = sim.contacts.read_stats()[0] if sim.contacts is not None else 0
+    mem_after = device_memory(dev)
+    held = held_array_bytes(sim)
+    seconds, per_kernel, launches, rebuild_s, samples = timed_pass(sim, steps)
+    stage_ms, kernel_ms = stage_breakdown(steps, seconds, per_kernel, rebuild_s)
+    contacts = samples + [active_end]
+    n = model.block_count
+    if mem_before is not None and mem_after is not None:
+        peak = mem_after[1] - mem_before[0]
+        memory_kind = "cuda mempool high-water mark since before the build"
+    else:
+        peak = held
+        memory_kind = "sum of the Warp arrays held (model, state, backup, control, contacts, broad phase)"
+    result = {
+        "device": str(dev),
+        "device_name": dev.name,
+        "warp_version": wp.config.version,
+        "grains": grains,
+        "diameter": diameter,
+        "mesh_size": mesh_size,
+        "block_count": n,
+        "beam_count": model.beam_count,
+        "dt": sim.dt,
+        "steps": steps,
+        "warmup": warmup,
+        "setup_seconds": setup_s,
+        "warmup_seconds": warm_s,
+        "wall_seconds": wall,
+        "ms_per_step": wall / steps * 1e3,
+        "tet_steps_per_second": n * steps / wall if wall > 0 else 0.0,
+        "block_contacts": int(contacts[-1]),
+        "mean_active_contacts": float(np.mean(contacts)),
+        "contact_rebuilds": rebuilds,
+        "contact_redos": redos,
+        "max_candidates": sim.contacts.broad.max_candidates if sim.contacts is not None else 0,
+        "plate_force_start": load_start,
+        "plate_force_end": plate_load(sim),
+        "cuda_graph": bool(sim._use_graph),
+        "instrumented_ms_per_step": seconds / steps * 1e3,
+        "stage_ms": stage_ms,
+        "contact_forces_note": "fused into block_contact_kernel (common plane + contact law in one pass)",
+        "kernel_ms": kernel_ms,
+        "kernel_launches_per_step": {k: v / steps for k, v in launches.items()},
+        "bytes_per_block": peak / n,
+        "memory_kind": memory_kind,
+        "array_bytes_per_block": held / n,
+    }
+    if dev.is_cuda:
+        result["resident_bytes_per_block"] = (mem_after[0] - mem_before[0]) / n if mem_after and mem_before else None
+        result["device_total_memory"] = int(dev.total_memory)
+    return result
+
+
+def table(r) -> str:
+    """The printed table of a result dict."""
+    lines = [
+        (f"device {r['device']} ({r['device_name']}), warp {r['warp_version']}, "
+         f"{r['grains']} grains of {r['diameter'] * 1e3:g} mm at mesh {r['mesh_size'] * 1e3:g} mm, dt {r['dt']:.3g} s"),
+        f"{'block_count':<42}{r['block_count']:>14,}",
+        f"{'beam_count':<42}{r['beam_count']:>14,}",
+        f"{'mean active contacts':<42}{r['mean_active_contacts']:>14,.0f}",
+        f"{'contact rebuilds / redos in the timed steps':<42}{r['contact_rebuilds']:>9} / {r['contact_redos']:<3}",
+        f"{'plate load at start / end of timing (N)':<42}{r['plate_force_start']:>9.3g} / {r['plate_force_end']:.3g}",
+        f"{'timed steps':<42}{r['steps']:>14}",
+        f"{'ms per step (cuda graphs ' + ('on' if r['cuda_graph'] else 'off') + ')':<42}{r['ms_per_step']:>14.3f}",
+        f"{'tet-steps per second':<42}{r['tet_steps_per_second']:>14.4g}",
+        (f"{'bytes per block (' + ('pool peak' if r['memory_kind'].startswith('cuda') else 'arrays held') + ')':<42}"
+         f"{r['bytes_per_block']:>14,.0f}"),
+        f"stage breakdown, instrumented pass (sync per launch): {r['instrumented_ms_per_step']:.3f} ms/step",
+    ]
+    total = r["instrumented_ms_per_step"]
+    for key, label in STAGES:
+        v = r["stage_ms"][key]
+        if v is None:
+            lines.append(f"  {label:<40}{'fused in common plane':>22}")
+        else:
+            lines.append(f"  {label:<40}{v:>10.3f} ms {100 * v / total if total else 0:>6.1f}%")
+    if r["stage_ms"]["unmapped_kernels"] > 0:
+        lines.append(f"  (of the bookkeeping, unmapped kernels: {r['stage_ms']['unmapped_kernels']:.3f} ms)")
+    return "\n".join(lines)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cpu", help="Warp device: cpu, cuda:0, ...")
+    p.add_argument("--grains", type=int, default=1, help="number of grains N (1 to ~1000)")
+    p.add_argument("--mesh-size", type=float, default=0.005, help="gmsh element size (m)")
+    p.add_argument("--diameter", type=float, default=0.04, help="grain diameter (m)")
+    p.add_argument("--steps", type=int, default=100, help="timed steps K")
+    p.add_argument("--warmup", default="auto",
+                   help="steps W before the timing, or 'auto': until the plate's load wave has crossed the bed 1.5 times")
+    p.add_argument("--plate-velocity", type=float, default=0.5, help="plate speed (m/s)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
+    a = p.parse_args(argv)
+    if a.grains < 1:
+        raise UsageError(f"--grains must be at least 1 (got {a.grains})")
+    if a.steps < 1:
+        raise UsageError(f"--steps must be at least 1 (got {a.steps})")
+    if a.warmup != "auto":
+        try:
+            a.warmup = int(a.warmup)
+        except ValueError:
+            raise UsageError(f"--warmup must be a whole number of steps or 'auto' (got {a.warmup!r})") from None
+        if a.warmup < 0:
+            raise UsageError(f"--warmup must be 0 or more (got {a.warmup})")
+    for name in ("mesh_size", "diameter", "plate_velocity"):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v > 0.0):
+            raise UsageError(f"--{name.replace('_', '-')} must be a positive number (got {v})")
+    if a.mesh_size >= a.diameter:
+        raise UsageError(f"--mesh-size ({a.mesh_size:g} m) must be smaller than --diameter ({a.diameter:g} m)")
+    try:
+        wp.get_device(a.device)
+    except (ValueError, RuntimeError):
+        raise UsageError(f"--device '{a.device}' is not available here (devices: {', '.join(d.alias for d in wp.get_devices())})") from None
+    return a
+
+
+def main(argv=None) -> int:
+    """Run the benchmark; return the exit code (0, or 2 for a bad argument or configuration)."""
+    from granwarp.errors import GranwarpError
+
+    try:
+        a = parse_args(argv)
+        r = measure(a.grains, a.mesh_size, a.steps, a.warmup, a.device, a.diameter, a.plate_velocity, a.seed,
+                    log=lambda s: print(s, file=sys.stderr))
+    except (UsageError, GranwarpError) as e:
+        print(f"bench: {e}", file=sys.stderr)
+        return 2
+    print(table(r))
+    if a.json is not None:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(r, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

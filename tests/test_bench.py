@@ -1,0 +1,52 @@
+"""Smoke test of the benchmark harness (benchmarks/bench.py): it runs and reports every figure."""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("granwarp_bench", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_writes_finite_positive_figures(tmp_path, capsys):
+    """Run the harness on two coarse grains and check the JSON's figures are there, finite and positive."""
+    out = tmp_path / "bench.json"
+    rc = _bench().main(["--device", "cpu", "--grains", "2", "--mesh-size", "0.015", "--diameter", "0.04",
+                        "--steps", "20", "--warmup", "20", "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    for key in ("block_count", "beam_count", "tet_steps_per_second", "ms_per_step", "bytes_per_block", "steps",
+                "instrumented_ms_per_step"):
+        assert math.isfinite(r[key]) and r[key] > 0, key
+    assert r["device"] == "cpu" and r["device_name"] and r["steps"] == 20
+    assert r["mean_active_contacts"] >= 0
+    stages = r["stage_ms"]
+    for key in ("broad_phase", "narrow_phase", "beams", "wall_contact", "integration", "bookkeeping"):
+        assert math.isfinite(stages[key]) and stages[key] >= 0, key
+    assert stages["beams"] > 0 and stages["integration"] > 0 and stages["narrow_phase"] > 0
+    assert stages["contact_forces"] is None  # fused into the common-plane kernel
+    assert r["plate_force_start"] > 0  # the plate presses on the bed during the timing
+    printed = capsys.readouterr().out
+    assert "tet-steps per second" in printed and "block_count" in printed
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--grains", "0"], "--grains must be at least 1"),
+    (["--mesh-size", "0.05"], "must be smaller than --diameter"),
+    (["--warmup", "soon"], "--warmup must be a whole number"),
+    (["--device", "tpu:7"], "is not available here"),
+])
+def test_bench_refuses_bad_arguments(args, message, capsys):
+    """Check that a bad argument exits with code 2 and one line naming it."""
+    assert _bench().main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1]
