@@ -273,7 +273,16 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
     active_end = sim.contacts.read_stats()[0] if sim.contacts is not None else 0
     mem_after = device_memory(dev)
     held = held_array_bytes(sim)
+    rebuilds_i = sim.rebuilds
     seconds, per_kernel, launches, rebuild_s, samples = timed_pass(sim, steps)
+    rebuilds_i = sim.rebuilds - rebuilds_i
+    rebuild_ms = None
+    if sim.contacts is not None:  # one more build from the current state (the list stays valid)
+        wp.synchronize_device(dev)
+        t0 = time.perf_counter()
+        sim.contacts.build(sim.state)
+        wp.synchronize_device(dev)
+        rebuild_ms = (time.perf_counter() - t0) * 1e3
     stage_ms, kernel_ms = stage_breakdown(steps, seconds, per_kernel, rebuild_s)
     contacts = samples + [active_end]
     n = model.block_count
@@ -307,6 +316,8 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "max_candidates": sim.contacts.broad.max_candidates if sim.contacts is not None else 0,
         "plate_force_start": load_start,
         "plate_force_end": plate_load(sim),
+        "ms_per_rebuild": rebuild_ms,
+        "instrumented_rebuilds": rebuilds_i,
         "cuda_graph": bool(sim._use_graph),
         "instrumented_ms_per_step": seconds / steps * 1e3,
         "stage_ms": stage_ms,
@@ -332,13 +343,15 @@ def table(r) -> str:
         f"{'beam_count':<42}{r['beam_count']:>14,}",
         f"{'mean active contacts':<42}{r['mean_active_contacts']:>14,.0f}",
         f"{'contact rebuilds / redos in the timed steps':<42}{r['contact_rebuilds']:>9} / {r['contact_redos']:<3}",
+        f"{'ms per contact rebuild':<42}{r['ms_per_rebuild'] or 0.0:>14.3f}",
         f"{'plate load at start / end of timing (N)':<42}{r['plate_force_start']:>9.3g} / {r['plate_force_end']:.3g}",
         f"{'timed steps':<42}{r['steps']:>14}",
         f"{'ms per step (cuda graphs ' + ('on' if r['cuda_graph'] else 'off') + ')':<42}{r['ms_per_step']:>14.3f}",
         f"{'tet-steps per second':<42}{r['tet_steps_per_second']:>14.4g}",
         (f"{'bytes per block (' + ('pool peak' if r['memory_kind'].startswith('cuda') else 'arrays held') + ')':<42}"
          f"{r['bytes_per_block']:>14,.0f}"),
-        f"stage breakdown, instrumented pass (sync per launch): {r['instrumented_ms_per_step']:.3f} ms/step",
+        (f"stage breakdown, instrumented pass (sync per launch, {r['instrumented_rebuilds']} rebuilds): "
+         f"{r['instrumented_ms_per_step']:.3f} ms/step"),
     ]
     total = r["instrumented_ms_per_step"]
     for key, label in STAGES:
