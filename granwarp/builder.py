@@ -25,6 +25,11 @@ class Material:
       ``shear_stiffness_ratio`` ks/kn (None: 1 / (2 (1 + poisson))).
     - ``beam_damping`` damping ratio of each beam's axial mode (stiffness-proportional damping).
     - ``shear_coefficient`` Timoshenko kappa of the circular beam section.
+    - ``beam_young`` Pa, ``beam_poisson`` (sets ``G_beam = beam_young / (2 (1 + beam_poisson))``, a
+      lattice parameter that may exceed 0.5), ``beam_tensile_strength``, ``beam_shear_strength`` Pa:
+      the beams' own parameters from a calibration (``granwarp calibrate``, see
+      :mod:`granwarp.calibrate`); None: the beams use ``young``, ``poisson`` and the strengths
+      directly. The contact stiffness default stays ``0.1 young / h`` (the material's modulus).
     """
 
     density: float = 2400.0
@@ -39,6 +44,10 @@ class Material:
     beam_damping: float = 0.05
     shear_coefficient: float = 0.9
     unbreakable: bool = False
+    beam_young: float | None = None
+    beam_poisson: float | None = None
+    beam_tensile_strength: float | None = None
+    beam_shear_strength: float | None = None
 
     def validate(self, prefix="material"):
         """Raise ConfigError naming the first invalid field."""
@@ -57,12 +66,29 @@ class Material:
             raise ConfigError(f"{prefix}.contact_stiffness must be positive in Pa/m (got {self.contact_stiffness})")
         if self.shear_stiffness_ratio is not None and not self.shear_stiffness_ratio >= 0.0:
             raise ConfigError(f"{prefix}.shear_stiffness_ratio must be >= 0 (got {self.shear_stiffness_ratio})")
+        for name in ("beam_young", "beam_tensile_strength", "beam_shear_strength"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0.0):
+                raise ConfigError(f"{prefix}.{name} must be a positive number (got {value})")
+        if self.beam_poisson is not None and not (np.isfinite(self.beam_poisson) and self.beam_poisson > -1.0):
+            raise ConfigError(f"{prefix}.beam_poisson must be > -1 (got {self.beam_poisson})")
         if not (0.0 <= self.beam_damping < 1.0):
             raise ConfigError(f"{prefix}.beam_damping must lie in [0, 1) (got {self.beam_damping})")
 
     @property
     def shear_modulus(self) -> float:
         return self.young / (2.0 * (1.0 + self.poisson))
+
+    @property
+    def beam_modulus(self) -> float:
+        """Young's modulus of the beams (Pa): ``beam_young`` when calibrated, else ``young``."""
+        return self.young if self.beam_young is None else self.beam_young
+
+    @property
+    def beam_shear_modulus(self) -> float:
+        """Shear modulus of the beams (Pa) from :attr:`beam_modulus` and ``beam_poisson`` (else ``poisson``)."""
+        nu = self.poisson if self.beam_poisson is None else self.beam_poisson
+        return self.beam_modulus / (2.0 * (1.0 + nu))
 
 
 def restitution_damping_ratio(e: float) -> float:
@@ -204,7 +230,7 @@ class ModelBuilder:
         e2 /= np.linalg.norm(e2, axis=1)[:, None]
         e3 = np.cross(e1, e2)
         frame = np.stack([e1, e2, e3], axis=1)  # rows
-        E, G, kappa = mat.young, mat.shear_modulus, mat.shear_coefficient
+        E, G, kappa = mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient
         I_sec = area**2 / (4.0 * np.pi)
         J_sec = 2.0 * I_sec
         phi = 12.0 * E * I_sec / (kappa * G * area * length**2)
@@ -214,11 +240,13 @@ class ModelBuilder:
         m_red = (mass[i] * mass[j] / (mass[i] + mass[j])) * scale
         beta = 2.0 * mat.beam_damping * np.sqrt(m_red / axial_k)
         big = 1.0e30 if mat.unbreakable else None
-        tensile = np.full(len(i), big or mat.tensile_strength)
-        shear = np.full(len(i), big or mat.shear_strength)
+        sigma_t = mat.tensile_strength if mat.beam_tensile_strength is None else mat.beam_tensile_strength
+        tau_c = mat.shear_strength if mat.beam_shear_strength is None else mat.beam_shear_strength
+        tensile = np.full(len(i), big or sigma_t)
+        shear = np.full(len(i), big or tau_c)
 
         h_block = float(np.mean(length)) if len(length) else float(np.cbrt(np.mean(volume)))
-        kn = mat.contact_stiffness if mat.contact_stiffness is not None else 0.1 * E / h_block
+        kn = mat.contact_stiffness if mat.contact_stiffness is not None else 0.1 * mat.young / h_block
         ks_ratio = mat.shear_stiffness_ratio if mat.shear_stiffness_ratio is not None else 1.0 / (2.0 * (1.0 + mat.poisson))
 
         model = Model()
@@ -359,7 +387,7 @@ def beam_network_lambda_max(model, grains=None, iterations=300, seed=0) -> float
     blocks, local = np.unique(bb.ravel(), return_inverse=True)
     local = local.reshape(-1, 2)
     n = len(blocks)
-    K = beam_local_stiffness(h["beam_rest_length"][keep], h["beam_area"][keep], mat.young, mat.shear_modulus, mat.shear_coefficient)
+    K = beam_local_stiffness(h["beam_rest_length"][keep], h["beam_area"][keep], mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient)
     F = np.asarray(model.beam_rest_frame.numpy(), dtype=np.float64)[keep]
     scale = model.mass_scaling
     mass = h["block_mass"][blocks] * scale

@@ -117,7 +117,7 @@ def mesh_box(side: float, mesh_size: float, cache_dir=None) -> TetMesh:
             node_tags, coords, _ = gmsh.model.mesh.getNodes()
             _, elem_nodes = gmsh.model.mesh.getElementsByType(4)
             gmsh.model.remove()
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001  (gmsh raises plain Exception)
             raise MeshError(f"gmsh failed to mesh the calibration cube (side {side:g} m, mesh size {h:g} m): {mesh_mod._one_line(exc)}") from None
         finally:
             if owns and gmsh.isInitialized():
@@ -425,3 +425,290 @@ def calibrate_stiffness(young: float, poisson: float, mesh_size: float, kappa: f
     result["target_young"] = float(young)
     result["target_poisson"] = float(poisson)
     return result
+
+
+# --------------------------------------------------------------------------- crushing
+def hiramatsu_oka_strength(force: float, diameter: float) -> float:
+    """Tensile strength (Pa) of a sphere of ``diameter`` (m) crushed at ``force`` (N) between two
+    plates, Hiramatsu & Oka (1966): ``sigma_t = 2.8 F / (pi d^2)``."""
+    return 2.8 * force / (math.pi * diameter**2)
+
+
+def hiramatsu_oka_force(strength: float, diameter: float) -> float:
+    """Crushing force (N) of a sphere of ``diameter`` (m) and tensile strength ``strength`` (Pa)."""
+    return strength * math.pi * diameter**2 / 2.8
+
+
+@dataclass
+class CrushResult:
+    """One crushing run: ``peak_force`` (N) on the plate, ``peak_displacement`` (m of plate travel
+    at the peak), ``strength`` (Pa, Hiramatsu-Oka of the peak), the sampled ``displacement`` and
+    ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
+    and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
+    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J):
+    plate work, kinetic, beam elastic, broken, friction."""
+
+    peak_force: float
+    peak_displacement: float
+    strength: float
+    displacement: np.ndarray
+    force: np.ndarray
+    broken_fraction: float
+    steps: int
+    dt: float
+    wall_seconds: float
+    stopped: str
+    energy: dict = field(default_factory=dict)
+
+
+#: defaults of the crushing rig (SI); see :func:`crush_sphere`
+CRUSH_DEFAULTS = {
+    "plate_speed": 0.25,  # m/s; 0.5 gave the same peak on a 4 cm sphere, 1.0 did not (docs/validation.md)
+    "local_damping": 0.5,  # Cundall alpha
+    "mass_scaling": 1.0,
+    "plate_friction": 0.5,
+    "stop_fraction": 0.5,
+    "max_travel_fraction": 0.1,  # of the diameter
+    "samples_per_mm": 4000.0,  # load samples per mm of plate travel
+}
+
+
+def crush_config(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", dt_safety: float = 0.5, **rig) -> tuple[dict, dict]:
+    """The resolved run configuration of a crushing test and the rig parameters (defaults filled).
+
+    ``material``: a ``[material]`` table (raw or resolved). The sphere (random orientation from
+    ``seed``) sits on the floor ``z = z_min`` with the plate touching its top ``z = z_max``; no
+    gravity (the weight is 1e-4 of the crushing load)."""
+    from . import config as config_mod
+    from .simulation import build_grains
+
+    unknown = set(rig) - set(CRUSH_DEFAULTS)
+    if unknown:
+        raise GranwarpError(f"unknown crushing rig parameter(s) {sorted(unknown)}; known: {sorted(CRUSH_DEFAULTS)}")
+    rig = {**CRUSH_DEFAULTS, **rig}
+    mat = {k: v for k, v in material.items() if v is not None and k != "calibrated"}
+    raw = {
+        "simulation": {
+            "device": device,
+            "duration": 1.0,
+            "gravity": [0.0, 0.0, 0.0],
+            "seed": int(seed),
+            "damping": float(rig["local_damping"]),
+            "mass_scaling": float(rig["mass_scaling"]),
+            "dt_safety": float(dt_safety),
+        },
+        "material": mat,
+        "grains": {"shape": "sphere", "diameter": float(diameter), "mesh_size": float(mesh_size), "centers": [[0.0, 0.0, 0.0]], "orientation": "random"},
+        "output": {"frames": 0},
+    }
+    cfg = config_mod.validate(raw)
+    points = build_grains(cfg)[0]
+    lo, hi = float(points[:, 2].min()), float(points[:, 2].max())
+    cfg["walls"] = [
+        {"point": [0.0, 0.0, lo], "normal": [0.0, 0.0, 1.0], "friction": rig["plate_friction"], "stiffness": None, "name": "floor"},
+        {"point": [0.0, 0.0, hi], "normal": [0.0, 0.0, -1.0], "friction": rig["plate_friction"], "stiffness": None, "name": "plate"},
+    ]
+    return cfg, rig
+
+
+def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, **rig) -> CrushResult:
+    """Crush one sphere between the floor and a plate moving down at ``plate_speed`` (m/s).
+
+    ``material``: the ``[material]`` table; ``diameter``, ``mesh_size`` m; ``seed`` picks the
+    orientation. Rig parameters (:data:`CRUSH_DEFAULTS`): ``plate_speed`` m/s, ``local_damping``
+    (Cundall alpha: it acts on each block's net force, which quasi-static equilibrium keeps near
+    zero, so it damps the vibrations without loading the grain), ``mass_scaling``,
+    ``plate_friction``, ``stop_fraction`` (stop once the load is below this fraction of its peak,
+    after at least one beam broke), ``max_travel_fraction`` (of the diameter), ``samples_per_mm``.
+    """
+    import time
+
+    import warp as wp
+
+    from .simulation import Simulation, diagnostics
+
+    cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
+    sim = Simulation(cfg, device=device)
+    model = sim.model
+    speed = float(rig["plate_speed"])
+    if not speed > 0.0:
+        raise GranwarpError(f"plate_speed must be positive in m/s (got {speed})")
+    sim.control.set_wall_velocity(1, (0.0, 0.0, -speed))
+    chunk = max(1, round(1.0e-3 / rig["samples_per_mm"] / (speed * sim.dt)))
+    max_travel = rig["max_travel_fraction"] * diameter
+    disp, force, energy_rows = [], [], []
+    peak, stopped, work = 0.0, "travel", 0.0
+    t0 = time.perf_counter()
+    last_print = t0
+    while True:
+        sim.advance(chunk)
+        f = float(sim.state.wall_force.numpy()[1][2])  # the grain pushes the plate up (+z)
+        travel = speed * sim.time
+        work += 0.5 * (f + (force[-1] if force else 0.0)) * (travel - (disp[-1] if disp else 0.0))
+        disp.append(travel)
+        force.append(f)
+        d = diagnostics(model, sim.state)
+        energy_rows.append((work, d["kinetic_energy"], d["beam_energy"], d["energy_broken"], d["energy_friction"]))
+        peak = max(peak, f)
+        if d["broken_beams"] > 0 and f < rig["stop_fraction"] * peak:
+            stopped = "drop"
+            break
+        if travel >= max_travel:
+            break
+        if log is not None and time.perf_counter() - last_print > 10.0:
+            last_print = time.perf_counter()
+            log(f"crush: travel {travel * 1e3:.4f} mm, load {f:.1f} N (peak {peak:.1f} N), broken {d['broken_beams']}, {sim.step_count} steps")
+    wp.synchronize_device(model.device)
+    disp = np.asarray(disp)
+    force = np.asarray(force)
+    k = int(np.argmax(force))
+    intact = sim.state.beam_intact.numpy()
+    e = np.asarray(energy_rows)
+    names = ("plate_work", "kinetic", "beam_elastic", "broken", "friction")
+    return CrushResult(
+        peak_force=float(force[k]),
+        peak_displacement=float(disp[k]),
+        strength=hiramatsu_oka_strength(float(force[k]), diameter),
+        displacement=disp,
+        force=force,
+        broken_fraction=float(1.0 - intact.mean()),
+        steps=sim.step_count,
+        dt=sim.dt,
+        wall_seconds=time.perf_counter() - t0,
+        stopped=stopped,
+        energy={n: e[:, c] for c, n in enumerate(names)},
+    )
+
+
+# --------------------------------------------------------------------------- strength inverse
+_STRENGTH_KEYS = ("density", "young", "poisson", "tensile_strength", "shear_strength", "friction", "restitution", "contact_stiffness", "shear_stiffness_ratio", "beam_damping", "beam_young", "beam_poisson")
+
+
+def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
+    """What a strength calibration depends on: the material (its stiffness calibration included)
+    and the sphere. The rig and the orientations used are stored with the result."""
+    mat = {k: material.get(k) for k in _STRENGTH_KEYS}
+    return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
+
+
+def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, **rig) -> dict:
+    """Beam tensile strength (Pa; the beam shear strength keeps the material's shear/tensile ratio)
+    whose sphere of ``diameter`` (m) meshed at ``mesh_size`` crushes at the Hiramatsu-Oka force of
+    ``material["tensile_strength"]``.
+
+    Secant iteration on the mean peak force over ``orientations`` random orientations (seeds 0..n-1),
+    started from the proportional guess (the peak is nearly linear in the beam strength at fixed
+    stiffness), until the mean is within ``tol`` of the target. ``material`` should already hold the
+    stiffness calibration (``beam_young``, ``beam_poisson``). Returns ``beam_tensile_strength``,
+    ``beam_shear_strength``, ``target_force`` (N), ``peak_forces`` (N, per orientation, last
+    iteration), ``mean_force``, ``scatter`` (std/mean), ``history`` [(beam strength, mean force)] and
+    the rig. Cached as JSON."""
+    say = log or (lambda msg: None)
+    params = strength_params(material, diameter, mesh_size)
+    path, key = _cache_file("strength", params, cache_dir)
+    if use_cache:
+        cached = _read_json(path, key)
+        if cached is not None and cached.get("orientations", 0) >= orientations:
+            return cached
+    target = hiramatsu_oka_force(material["tensile_strength"], diameter)
+    ratio = material["shear_strength"] / material["tensile_strength"]
+
+    def mean_peak(strength):
+        mat = dict(material, beam_tensile_strength=strength, beam_shear_strength=ratio * strength)
+        peaks = []
+        for seed in range(orientations):
+            r = crush_sphere(mat, diameter, mesh_size, seed=seed, device=device, **rig)
+            peaks.append(r.peak_force)
+            say(f"calibrate: beam tensile strength {strength / 1e6:.4g} MPa, orientation {seed}: peak {r.peak_force:.1f} N "
+                f"(target {target:.1f} N), {r.steps} steps, {r.wall_seconds:.0f} s")
+        return float(np.mean(peaks)), peaks
+
+    s0 = material.get("beam_tensile_strength") or material["tensile_strength"]
+    f0, peaks = mean_peak(s0)
+    history = [(s0, f0)]
+    s1 = s0 * target / f0
+    for _ in range(max_iterations):
+        if abs(history[-1][1] / target - 1.0) < tol:
+            break
+        f1, peaks = mean_peak(s1)
+        history.append((s1, f1))
+        (sa, fa), (sb, fb) = history[-2], history[-1]
+        s1 = sb + (target - fb) * (sb - sa) / (fb - fa) if fb != fa else sb * target / fb
+        if not s1 > 0.0:
+            s1 = sb * target / fb
+    best_s, best_f = min(history, key=lambda p: abs(p[1] / target - 1.0))
+    if best_s != history[-1][0]:  # report the scatter of the accepted strength
+        best_f, peaks = mean_peak(best_s)
+    result = {
+        "beam_tensile_strength": float(best_s),
+        "beam_shear_strength": float(ratio * best_s),
+        "target_force": float(target),
+        "mean_force": float(best_f),
+        "peak_forces": [float(p) for p in peaks],
+        "scatter": float(np.std(peaks) / np.mean(peaks)),
+        "history": [[float(s), float(f)] for s, f in history],
+        "orientations": int(orientations),
+        "rig": {**CRUSH_DEFAULTS, **rig},
+        "diameter": float(diameter),
+        "mesh_size": float(mesh_size),
+    }
+    if abs(best_f / target - 1.0) >= tol:
+        warnings.warn(f"strength calibration stopped {abs(best_f / target - 1.0):.1%} from the target after {len(history)} iterations", stacklevel=2)
+    _write_json(path, key, result)
+    return result
+
+
+# --------------------------------------------------------------------------- config level
+def _grain_diameter(cfg: dict) -> float:
+    g = cfg["grains"]
+    if g["shape"] != "sphere":
+        raise ConfigError("the strength calibration crushes a sphere: it needs grains.shape = \"sphere\" (give the beam strengths by hand for mesh files)")
+    return g["diameter"]
+
+
+def calibrate_config(cfg: dict, strength: bool = True, orientations: int = 3, device: str | None = None, log=None, use_cache=True, **rig) -> dict:
+    """Run the stiffness (and strength) calibration for a resolved configuration; return the
+    ``[material]`` table with ``beam_young``, ``beam_poisson``, ``beam_tensile_strength``,
+    ``beam_shear_strength`` and ``calibrated = true`` filled in, plus a report dict under
+    the key ``"report"`` (removed from the table before writing)."""
+    mat = dict(cfg["material"])
+    h = cfg["grains"]["mesh_size"]
+    stiff = calibrate_stiffness(mat["young"], mat["poisson"], h, log=log, use_cache=use_cache)
+    mat["beam_young"] = stiff["beam_young"]
+    mat["beam_poisson"] = stiff["beam_poisson"]
+    report = {"stiffness": stiff}
+    if strength:
+        mat["beam_tensile_strength"] = None
+        mat["beam_shear_strength"] = None
+        st = calibrate_strength(mat, _grain_diameter(cfg), h, orientations=orientations, device=device or cfg["simulation"]["device"], log=log, use_cache=use_cache, **rig)
+        mat["beam_tensile_strength"] = st["beam_tensile_strength"]
+        mat["beam_shear_strength"] = st["beam_shear_strength"]
+        report["strength"] = st
+    mat["calibrated"] = True
+    return mat, report
+
+
+def apply_calibration(material, cfg: dict) -> None:
+    """Fill the beam parameters of ``material`` (a :class:`granwarp.builder.Material`) that are None
+    from the calibration cache of ``cfg`` (``[material] calibrated = true``). Raises ConfigError when
+    nothing is cached for this mesh and material."""
+    h = cfg["grains"]["mesh_size"]
+    hint = "run 'granwarp calibrate CONFIG' first (or give material.beam_young etc. explicitly)"
+    if material.beam_young is None or material.beam_poisson is None:
+        params = dict(stiffness_params(h, material.shear_coefficient), poisson=round(float(material.poisson), 6), tol=1.0e-3)
+        found = _read_json(*_cache_file("stiffness", params))
+        if found is None:
+            raise ConfigError(f"material.calibrated = true but no stiffness calibration is cached for mesh size {h:g} m and poisson {material.poisson:g}; {hint}")
+        if material.beam_young is None:
+            material.beam_young = material.young / found["young_ratio"]
+        if material.beam_poisson is None:
+            material.beam_poisson = found["beam_poisson"]
+    if material.beam_tensile_strength is None or material.beam_shear_strength is None:
+        m = dict(cfg["material"], beam_young=material.beam_young, beam_poisson=material.beam_poisson)
+        found = _read_json(*_cache_file("strength", strength_params(m, _grain_diameter(cfg), h)))
+        if found is None:
+            raise ConfigError(f"material.calibrated = true but no strength calibration is cached for this material and a {cfg['grains']['diameter']:g} m sphere at mesh size {h:g} m; {hint}")
+        if material.beam_tensile_strength is None:
+            material.beam_tensile_strength = found["beam_tensile_strength"]
+        if material.beam_shear_strength is None:
+            material.beam_shear_strength = found["beam_shear_strength"]

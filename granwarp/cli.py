@@ -1,4 +1,4 @@
-"""Command line: ``granwarp run CONFIG --out DIR``, ``granwarp sieve DIR``, ``granwarp info``.
+"""Command line: ``granwarp run CONFIG --out DIR``, ``granwarp sieve DIR``, ``granwarp calibrate CONFIG``, ``granwarp info``.
 
 A user mistake (bad config, unreadable mesh, unstable dt, unknown device) prints one line
 ``granwarp: error: ...`` on stderr and exits with code 2, never a traceback.
@@ -30,6 +30,9 @@ def _parser():
     from .postprocess import add_sieve_parser
 
     add_sieve_parser(sub)
+    from .calibrate_cli import add_calibrate_parser
+
+    add_calibrate_parser(sub)
     return p
 
 
@@ -92,6 +95,11 @@ def main(argv=None):
             from .postprocess import cmd_sieve
 
             return cmd_sieve(args)
+        if args.command == "calibrate":
+            _quiet_warp()
+            from .calibrate_cli import cmd_calibrate
+
+            return cmd_calibrate(args)
         return cmd_run(args)
     except GranwarpError as exc:
         print(f"granwarp: error: {exc}", file=sys.stderr)

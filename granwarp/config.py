@@ -67,6 +67,13 @@ def poisson(v, key):
     return v
 
 
+def beam_poisson(v, key):
+    v = _num(v, key)
+    if not v > -1.0:
+        raise ConfigError(f"{key} must be > -1 (got {v:g})")
+    return v
+
+
 def boolean(v, key):
     if not isinstance(v, bool):
         raise ConfigError(f"{key} must be true or false (got {v!r})")
@@ -174,6 +181,12 @@ SCHEMA = {
         "shear_stiffness_ratio": (optional(non_negative), None),
         "beam_damping": (unit_interval, 0.05),
         "unbreakable": (boolean, False),
+        # beam parameters from a calibration (granwarp calibrate); None: the beams use young, poisson, strengths
+        "calibrated": (boolean, False),
+        "beam_young": (optional(positive), None),
+        "beam_poisson": (optional(beam_poisson), None),
+        "beam_tensile_strength": (optional(positive), None),
+        "beam_shear_strength": (optional(positive), None),
     },
     "grains": {
         "shape": (choice("sphere", "file"), "sphere"),

@@ -73,6 +73,10 @@ def material_from_config(m: dict) -> Material:
         shear_stiffness_ratio=m["shear_stiffness_ratio"],
         beam_damping=m["beam_damping"],
         unbreakable=m["unbreakable"],
+        beam_young=m.get("beam_young"),
+        beam_poisson=m.get("beam_poisson"),
+        beam_tensile_strength=m.get("beam_tensile_strength"),
+        beam_shear_strength=m.get("beam_shear_strength"),
     )
 
 
@@ -162,7 +166,12 @@ def build_model(cfg: dict, device: str):
 
     points, tets, tet_grain, representatives, layout = build_grains(cfg)
     sim = cfg["simulation"]
-    builder = ModelBuilder(material_from_config(cfg["material"]), gravity=sim["gravity"])
+    material = material_from_config(cfg["material"])
+    if cfg["material"].get("calibrated"):
+        from .calibrate import apply_calibration
+
+        apply_calibration(material, cfg)  # beam parameters left None come from the calibration cache
+    builder = ModelBuilder(material, gravity=sim["gravity"])
     builder.mass_scaling = sim["mass_scaling"]
     builder.local_damping = sim["damping"]
     builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
