@@ -1,0 +1,32 @@
+"""Shared helpers of the validation scripts: where results go, quiet Warp, JSON output."""
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "validation" / "results"
+IMAGES = ROOT / "docs" / "images"
+
+
+def setup():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import warp as wp
+
+    wp.config.quiet = True
+    if hasattr(wp, "LOG_ERROR"):
+        wp.config.log_level = wp.LOG_ERROR
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    IMAGES.mkdir(parents=True, exist_ok=True)
+
+
+def save(name, data):
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(data, indent=1, default=float))
+    print(f"wrote {path}", file=sys.stderr)
+
+
+def log(msg):
+    print(msg, file=sys.stderr, flush=True)
