@@ -30,7 +30,8 @@ Stiffness (:func:`compression_test`, :func:`calibrate_stiffness`)
 Strength (:func:`crush_sphere`, :func:`calibrate_strength`)
     A single sphere crushed between the floor and a plate moving down at constant speed
     (:meth:`granwarp.model.Control.set_wall_velocity`); the load is the plate's wall force, the run
-    stops once the load has fallen below ``stop_fraction`` of its peak. Hiramatsu & Oka (1966):
+    stops once the load has fallen below ``stop_fraction`` of its peak (the floor moves up at the
+    same speed, so the grain's centre stays put). Hiramatsu & Oka (1966):
     ``sigma_t = 2.8 F / (pi d^2)``. The beam tensile strength (shear/tensile ratio kept) is found by
     a secant iteration on the mean peak over a few random orientations.
 
@@ -58,7 +59,7 @@ from .errors import ConfigError, GranwarpError, MeshError
 from .mesh import TetMesh, default_cache_dir
 
 #: bump when the calibration recipe changes, so stale cached results are not reused
-CALIBRATION_REVISION = 1
+CALIBRATION_REVISION = 2
 
 #: default cube side in mesh sizes (the interior region then holds several blocks across)
 DEFAULT_SIDE_CELLS = 8.0
@@ -446,7 +447,8 @@ class CrushResult:
     ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
     and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
     "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J):
-    plate work, kinetic, beam elastic, broken, friction."""
+    plate work, kinetic, beam elastic, broken, friction. ``floor_force`` (N) is the floor's load at
+    the same samples (equal to the plate's in quasi-static loading)."""
 
     peak_force: float
     peak_displacement: float
@@ -459,11 +461,12 @@ class CrushResult:
     wall_seconds: float
     stopped: str
     energy: dict = field(default_factory=dict)
+    floor_force: np.ndarray = field(default=None)
 
 
 #: defaults of the crushing rig (SI); see :func:`crush_sphere`
 CRUSH_DEFAULTS = {
-    "plate_speed": 0.25,  # m/s; 0.5 gave the same peak on a 4 cm sphere, 1.0 did not (docs/validation.md)
+    "plate_speed": 0.25,  # m/s closing speed; halving it changed the peak by a few percent (docs/validation.md)
     "local_damping": 0.5,  # Cundall alpha
     "mass_scaling": 1.0,
     "plate_friction": 0.5,
@@ -512,7 +515,8 @@ def crush_config(material: dict, diameter: float, mesh_size: float, seed: int = 
 
 
 def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, **rig) -> CrushResult:
-    """Crush one sphere between the floor and a plate moving down at ``plate_speed`` (m/s).
+    """Crush one sphere between the floor and a plate closing at ``plate_speed`` (m/s: each moves
+    at half of it, symmetrically, so the grain's rigid-body mode is not driven).
 
     ``material``: the ``[material]`` table; ``diameter``, ``mesh_size`` m; ``seed`` picks the
     orientation. Rig parameters (:data:`CRUSH_DEFAULTS`): ``plate_speed`` m/s, ``local_damping``
@@ -533,18 +537,26 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     speed = float(rig["plate_speed"])
     if not speed > 0.0:
         raise GranwarpError(f"plate_speed must be positive in m/s (got {speed})")
-    sim.control.set_wall_velocity(1, (0.0, 0.0, -speed))
+    # both platens move, at half the speed each: the grain's centre then stays at rest, and the plate
+    # never drives the grain onto the floor through its rigid-body mode (on the soft vertex
+    # contacts of a faceted sphere that mode has a period of milliseconds, as long as the test)
+    sim.control.set_wall_velocity(0, (0.0, 0.0, 0.5 * speed))
+    sim.control.set_wall_velocity(1, (0.0, 0.0, -0.5 * speed))
     chunk = max(1, round(1.0e-3 / rig["samples_per_mm"] / (speed * sim.dt)))
     max_travel = rig["max_travel_fraction"] * diameter
-    disp, force, energy_rows = [], [], []
+    disp, force, floor, energy_rows = [], [], [], []
     peak, stopped, work = 0.0, "travel", 0.0
     t0 = time.perf_counter()
     last_print = t0
     while True:
         sim.advance(chunk)
-        f = float(sim.state.wall_force.numpy()[1][2])  # the grain pushes the plate up (+z)
+        wf = sim.state.wall_force.numpy()
+        f = float(wf[1][2])  # the grain pushes the plate up (+z)
+        floor.append(-float(wf[0][2]))
         travel = speed * sim.time
-        work += 0.5 * (f + (force[-1] if force else 0.0)) * (travel - (disp[-1] if disp else 0.0))
+        # work of both platens, each moving half the closing travel
+        mean_load = 0.5 * (f + floor[-1])
+        work += 0.5 * (mean_load + (0.5 * (force[-1] + floor[-2]) if force else 0.0)) * (travel - (disp[-1] if disp else 0.0))
         disp.append(travel)
         force.append(f)
         d = diagnostics(model, sim.state)
@@ -577,6 +589,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
         wall_seconds=time.perf_counter() - t0,
         stopped=stopped,
         energy={n: e[:, c] for c, n in enumerate(names)},
+        floor_force=np.asarray(floor),
     )
 
 
@@ -586,12 +599,13 @@ _STRENGTH_KEYS = ("density", "young", "poisson", "tensile_strength", "shear_stre
 
 def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     """What a strength calibration depends on: the material (its stiffness calibration included)
-    and the sphere. The rig and the orientations used are stored with the result."""
+    and the sphere. The rig (default :data:`CRUSH_DEFAULTS`; the revision covers it) and the
+    orientations used are stored with the result."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
-def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, **rig) -> dict:
+def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, start=None, **rig) -> dict:
     """Beam tensile strength (Pa; the beam shear strength keeps the material's shear/tensile ratio)
     whose sphere of ``diameter`` (m) meshed at ``mesh_size`` crushes at the Hiramatsu-Oka force of
     ``material["tensile_strength"]``.
@@ -602,7 +616,7 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
     stiffness calibration (``beam_young``, ``beam_poisson``). Returns ``beam_tensile_strength``,
     ``beam_shear_strength``, ``target_force`` (N), ``peak_forces`` (N, per orientation, last
     iteration), ``mean_force``, ``scatter`` (std/mean), ``history`` [(beam strength, mean force)] and
-    the rig. Cached as JSON."""
+    the rig. ``start``: the first beam strength tried (Pa; default the material's). Cached as JSON."""
     say = log or (lambda msg: None)
     params = strength_params(material, diameter, mesh_size)
     path, key = _cache_file("strength", params, cache_dir)
@@ -623,7 +637,7 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
                 f"(target {target:.1f} N), {r.steps} steps, {r.wall_seconds:.0f} s")
         return float(np.mean(peaks)), peaks
 
-    s0 = material.get("beam_tensile_strength") or material["tensile_strength"]
+    s0 = start or material.get("beam_tensile_strength") or material["tensile_strength"]
     f0, peaks = mean_peak(s0)
     history = [(s0, f0)]
     s1 = s0 * target / f0

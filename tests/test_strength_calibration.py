@@ -1,0 +1,57 @@
+"""Strength calibration: the crushing rig and the secant iteration on the beam strength."""
+
+import numpy as np
+import pytest
+from helpers import DEVICES
+
+import granwarp.calibrate as cal
+from granwarp.calibrate import crush_sphere, hiramatsu_oka_force, hiramatsu_oka_strength
+
+CONCRETE = {"young": 30.0e9, "poisson": 0.2, "tensile_strength": 3.0e6, "shear_strength": 9.0e6}
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_crushing_is_quasi_static_and_stops_after_the_peak(device):
+    """Check that a coarse sphere crushed by the rig stays quasi-static up to the peak (kinetic energy
+    a small part of the work of the platens) and that the run stops on the load drop after breakage."""
+    r = crush_sphere(CONCRETE, 0.04, 0.015, seed=0, plate_speed=0.5, device=device)  # 2x the rig default: a fast test
+    assert r.stopped == "drop"
+    assert r.broken_fraction > 0.0
+    k = int(np.argmax(r.force))
+    # the usual quasi-static criterion of explicit codes: kinetic energy below 5% of the work put in
+    assert r.energy["kinetic"][: k + 1].max() < 0.05 * r.energy["plate_work"][k]
+    # plate and floor carry the same load in equilibrium: compare them over the samples before the
+    # peak (the last 20% of the travel to it), where both are large; the grain's inertia and the
+    # single-step sampling of two contact sets leave a few percent
+    w = slice(int(0.8 * k), k + 1)
+    np.testing.assert_allclose(r.floor_force[w].mean(), r.force[w].mean(), rtol=0.1)
+    np.testing.assert_allclose(r.strength, hiramatsu_oka_strength(r.peak_force, 0.04), rtol=1e-12)
+
+
+def test_hiramatsu_oka_inverse():
+    """Check that the Hiramatsu-Oka force and strength invert each other (4 cm, 3 MPa -> 5.39 kN)."""
+    np.testing.assert_allclose(hiramatsu_oka_force(3.0e6, 0.04), 3.0e6 * np.pi * 0.04**2 / 2.8)
+    np.testing.assert_allclose(hiramatsu_oka_strength(hiramatsu_oka_force(3.0e6, 0.04), 0.04), 3.0e6)
+
+
+def test_secant_iteration_reaches_the_target(monkeypatch, tmp_path):
+    """Check that the strength calibration converges on a super-linear response F = c s^1.15 with
+    orientation scatter, keeps the shear/tensile ratio and caches its result."""
+    calls = []
+
+    def fake_crush(material, diameter, mesh_size, seed=0, device="cpu", **rig):
+        s = material["beam_tensile_strength"]
+        calls.append(s)
+        peak = 2.0e-4 * s**1.15 * (1.0 + 0.02 * (seed - 1))
+        return cal.CrushResult(peak, 0.0, hiramatsu_oka_strength(peak, diameter), np.zeros(1), np.zeros(1), 0.1, 1, 1e-7, 0.0, "drop")
+
+    monkeypatch.setattr(cal, "crush_sphere", fake_crush)
+    r = cal.calibrate_strength(dict(CONCRETE), 0.04, 0.01, orientations=3, tol=0.01, cache_dir=tmp_path)
+    np.testing.assert_allclose(r["mean_force"], hiramatsu_oka_force(3.0e6, 0.04), rtol=0.01)
+    s_exact = (hiramatsu_oka_force(3.0e6, 0.04) / 2.0e-4) ** (1 / 1.15)
+    np.testing.assert_allclose(r["beam_tensile_strength"], s_exact, rtol=0.01 / 1.15)
+    np.testing.assert_allclose(r["beam_shear_strength"] / r["beam_tensile_strength"], 3.0)
+    np.testing.assert_allclose(r["scatter"], np.std([0.98, 1.0, 1.02]), rtol=1e-6)
+    n = len(calls)
+    again = cal.calibrate_strength(dict(CONCRETE), 0.04, 0.01, orientations=3, tol=0.01, cache_dir=tmp_path)
+    assert len(calls) == n and again == r
