@@ -1,5 +1,5 @@
 """Command line: ``granwarp run CONFIG --out DIR``, ``granwarp run --resume DIR``, ``granwarp sieve DIR``,
-``granwarp render DIR``, ``granwarp info``.
+``granwarp render DIR``, ``granwarp calibrate CONFIG``, ``granwarp info``.
 
 A user mistake (bad config, unreadable mesh, unstable dt, unknown device, damaged checkpoint) prints
 one line ``granwarp: error: ...`` on stderr and exits with code 2, never a traceback. Ctrl-C or
@@ -37,6 +37,9 @@ def _parser():
     from .render import add_render_parser
 
     add_render_parser(sub)
+    from .calibrate_cli import add_calibrate_parser
+
+    add_calibrate_parser(sub)
     return p
 
 
@@ -163,6 +166,11 @@ def main(argv=None):
             from .render import cmd_render
 
             return cmd_render(args)
+        if args.command == "calibrate":
+            _quiet_warp()
+            from .calibrate_cli import cmd_calibrate
+
+            return cmd_calibrate(args)
         return cmd_run(args)
     except GranwarpError as exc:
         print(f"granwarp: error: {exc}", file=sys.stderr)
