@@ -194,3 +194,25 @@ def test_bad_rig_config_exits_2(tmp_path, capsys, name, extra, needle):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert len(err) == 1 and err[0].startswith("granwarp: error:") and needle in err[0], err
+
+
+def test_plate_run_resumes_bit_identically(tmp_path):
+    """Check that a crush stopped half-way and resumed from its checkpoint equals the uninterrupted run
+    (plate position, load peak, plate work, stop trigger and every other state array)."""
+    from granwarp import checkpoint as ck
+
+    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
+    cfg_a = _config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"])
+    a = gw.Simulation(cfg_a, out_dir=tmp_path / "A")
+    sa = a.run().summary
+    assert sa["peak_plate_force"] > 10.0  # the plate is loading the grains
+    cfg_b = _config(tmp_path, CRUSH, over + ["simulation.duration=6.0e-4"])
+    gw.Simulation(cfg_b, out_dir=tmp_path / "B").run()
+    b = ck.resume_simulation(tmp_path / "B", overrides=["simulation.duration=1.2e-3"])
+    sb = b.run().summary
+    assert sb["steps"] == sa["steps"] == 2000
+    for name in a.state.array_names:
+        np.testing.assert_array_equal(getattr(b.state, name).numpy(), getattr(a.state, name).numpy(), err_msg=name)
+    ha, hb = gw.read_history(tmp_path / "A" / "history.csv"), gw.read_history(tmp_path / "B" / "history.csv")
+    for key in ("plate_displacement", "plate_force", "base_force", "kinetic_energy"):
+        np.testing.assert_array_equal(hb[key], ha[key], err_msg=key)
