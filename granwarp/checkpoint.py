@@ -265,6 +265,7 @@ def load_checkpoint(path, sim, data=None):
             broad.candidate_block = wp.full(model.block_count * k, -1, dtype=wp.int32, device=model.device)
             contacts.history = wp.zeros(model.block_count * k, dtype=wp.vec3, device=model.device)
             contacts.offset = wp.zeros(model.block_count * k, dtype=float, device=model.device)
+            contacts.active_slot = wp.zeros(model.block_count * k, dtype=wp.int32, device=model.device)
         for name in _BROAD_ARRAYS:
             _put(path, f"broad/{name}", _need(data, path, f"broad/{name}"), getattr(broad, name))
         _put(path, "contacts/history", _need(data, path, "contacts/history"), contacts.history)

@@ -347,6 +347,19 @@ def _cross_check(cfg):
     if g["settle"] and box is None and not any(w["normal"][2] > 0 and abs(w["normal"][0]) + abs(w["normal"][1]) == 0 for w in cfg["walls"]):
         raise ConfigError("grains.settle lowers the grains onto a floor: add a [container] or a [[walls]] entry with normal [0, 0, 1]")
     pl = cfg["plate"]
+    if pl is not None and box is not None and pl["axis"] != "z":
+        raise ConfigError('plate.axis must be "z" with a [container] (the box is open at the top); use [[walls]] for other rigs')
+    reserved = ({"base"} | {n for n in ("wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")} if box is not None else set())
+    if pl is not None:
+        reserved |= {"plate"}
+    for k, w in enumerate(cfg["walls"]):
+        if w["name"] in reserved:
+            raise ConfigError(f"walls[{k}].name '{w['name']}' is taken by the container or the plate; choose another name")
+    if pk is not None and isinstance(pk["diameters"], list) and len(pk["diameters"]) > pk["count"]:
+        raise ConfigError(
+            f"packing.diameters has {len(pk['diameters'])} values for packing.count = {pk['count']} grains: "
+            "give at most one per grain"
+        )
     if pl is not None:
         if box is not None and pl["position"] != "auto":
             k = "xyz".index(pl["axis"])

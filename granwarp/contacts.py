@@ -2,7 +2,8 @@
 
 The candidate list is built outside the step (:meth:`Contacts.build`); inside the step
 (:meth:`Contacts.collide_and_apply`, called by :meth:`granwarp.Solver.step`) every candidate pair goes
-through the common plane and the contact law, and the motion since the build is watched. The
+through a cheap separation filter and those that may touch through the common plane and the contact
+law, and the motion since the build is watched. The
 simulation loop reads the watch once per chunk of steps: past half the Verlet skin the chunk is
 redone from a saved state after a rebuild, so no contact is ever missed; after a beam broke the list
 is rebuilt so that newly freed neighbours become candidates.

@@ -82,8 +82,8 @@ def deposit_spheres(
     """Drop rigid spheres of ``diameters`` (count,) m into the box ``lower``/``upper`` (m).
 
     The contact stiffness is chosen so that a grain at the bottom of the bed is squeezed by at most
-    1e-3 of its diameter under the weight of the bed, the step is a tenth of the contact period of
-    the lightest grain. Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
+    1e-3 of its diameter under the weight of the bed; the step is 0.2 sqrt(m / k) of the lightest
+    grain (a 31st of its contact period). Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
     """
@@ -229,16 +229,17 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
     face_ids = [np.flatnonzero(face_grain == g) for g in range(count)]
     edge_ids = [_boundary_edges(faces[f]) for f in face_ids]
     lows = np.array([points[ids, 2].min() for ids in point_ids])
-    placed = []
+    lo_all = np.array([points[ids].min(axis=0) for ids in point_ids])
+    hi_all = np.array([points[ids].max(axis=0) for ids in point_ids])
+    placed = np.zeros(count, dtype=bool)
     for g in np.argsort(lows, kind="stable"):
         pg = points[point_ids[g]]
         drop = pg[:, 2].min() - floor_z
-        lo_g, hi_g = pg.min(axis=0), pg.max(axis=0)
-        for h in placed:
+        # grains already placed whose xy boxes overlap this one's (any height: a small grain may rest
+        # on the shoulder of a larger one)
+        near = placed & np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
+        for h in np.flatnonzero(near):
             ph = points[point_ids[h]]
-            lo_h, hi_h = ph.min(axis=0), ph.max(axis=0)
-            if np.any(lo_g[:2] > hi_h[:2]) or np.any(hi_g[:2] < lo_h[:2]) or hi_h[2] > hi_g[2]:
-                continue
             tris_h = points[faces[face_ids[h]]]
             tris_g = points[faces[face_ids[g]]]
             down = _vertical_gap_down(pg, tris_h)
@@ -248,5 +249,7 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
             drop = min(drop, down, up, edges)
         if np.isfinite(drop) and drop > 0.0:
             points[point_ids[g], 2] -= drop
-        placed.append(g)
+            lo_all[g, 2] -= drop
+            hi_all[g, 2] -= drop
+        placed[g] = True
     return points

@@ -200,6 +200,16 @@ def build_model(cfg: dict, device: str):
         for name, point, normal in box_walls(box["lower"], box["upper"]):
             names.append(name)
             builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
+    if box is not None:
+        lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
+        tol = 1e-3 * cfg["grains"]["mesh_size"]
+        outside = np.any(points < lo - tol, axis=1) | np.any(points[:, :2] > hi[:2] + tol, axis=1)
+        if outside.any():
+            p = points[np.argmax(outside)]
+            raise ConfigError(
+                f"a grain reaches outside the container (a vertex at [{p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}] m): "
+                "move grains.centers inside container.lower/upper"
+            )
     plate = cfg["plate"]
     plate_wall = -1
     if plate is not None:
@@ -617,6 +627,11 @@ class Simulation:
                 )
             self.stopped = False
             self.state.stop_step.fill_(-1)
+        if self.resumed and self.step_count >= total and stop_reason == "stop_displacement":
+            raise ConfigError(
+                f"the plate already travelled plate.stop_displacement = {plate['stop_displacement']:g} m "
+                f"(step {self.step_count}); pass --set plate.stop_displacement=... beyond it to go on"
+            )
         if self.resumed and self.step_count >= total:
             raise ConfigError(
                 f"simulation.duration = {sim['duration']:g} s: the run already reached t = {self.time:.6g} s "

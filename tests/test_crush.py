@@ -216,3 +216,20 @@ def test_plate_run_resumes_bit_identically(tmp_path):
     ha, hb = gw.read_history(tmp_path / "A" / "history.csv"), gw.read_history(tmp_path / "B" / "history.csv")
     for key in ("plate_displacement", "plate_force", "base_force", "kinetic_energy"):
         np.testing.assert_array_equal(hb[key], ha[key], err_msg=key)
+
+
+def test_settle_rests_a_small_grain_on_a_larger_ones_shoulder():
+    """Check that settling lowers a small grain onto the shoulder of a larger one, not through it."""
+    from granwarp.mesh import instance_grains, mesh_sphere
+    from granwarp.packing import settle_grains
+
+    ident = np.array([[0.0, 0.0, 0.0, 1.0]])
+    p1, t1, g1 = instance_grains(mesh_sphere(0.06, 0.012), np.array([[0.0, 0.0, 0.0301]]), np.ones(1), ident)
+    p2, t2, g2 = instance_grains(mesh_sphere(0.02, 0.008), np.array([[0.038, 0.0, 0.047]]), np.ones(1), ident)
+    points = settle_grains(np.concatenate([p1, p2]), np.concatenate([t1, t2 + len(p1)]), np.concatenate([g1, g2 + 1]), 0.0)
+    big, small = points[: len(p1)][t1], points[len(p1):][t2]
+    assert small[..., 2].min() > 0.01  # it did not fall to the floor
+    pa = np.repeat(big, len(small), axis=0)
+    pb = np.tile(small, (len(big), 1, 1))
+    depth = common_plane(pa, pb)[1]
+    assert abs(depth.max()) < 1e-7  # touching, not overlapping
