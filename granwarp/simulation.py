@@ -202,7 +202,8 @@ def build_model(cfg: dict, device: str):
             builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
     if box is not None:
         lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
-        tol = 1e-3 * cfg["grains"]["mesh_size"]
+        # a deposit leaves grains pressed up to 1e-3 of their diameter into the walls (its spring)
+        tol = 2e-3 * float(np.max(layout["diameters"]))
         outside = np.any(points < lo - tol, axis=1) | np.any(points[:, :2] > hi[:2] + tol, axis=1)
         if outside.any():
             p = points[np.argmax(outside)]
