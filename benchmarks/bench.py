@@ -314,6 +314,8 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "contact_rebuilds": rebuilds,
         "contact_redos": redos,
         "max_candidates": sim.contacts.broad.max_candidates if sim.contacts is not None else 0,
+        "candidate_pairs": sim.contacts.broad.total if sim.contacts is not None else 0,
+        "candidate_capacity": sim.contacts.broad.capacity if sim.contacts is not None else 0,
         "plate_force_start": load_start,
         "plate_force_end": plate_load(sim),
         "ms_per_rebuild": rebuild_ms,

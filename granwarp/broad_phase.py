@@ -1,13 +1,13 @@
-"""Host side of the block-block broad phase: candidate slots, hash grid and Verlet skin.
+"""Host side of the block-block broad phase: compact candidate list, hash grid and Verlet skin.
 
 See :mod:`granwarp.kernels.broad_phase` for the candidate test, the exclusion rules and the proofs
 that no touching pair is missed. Typical use in a simulation loop::
 
     bp = BroadPhase(model)                 # setup: exclusion tables, arrays, hash grid
-    bp.build(state)                        # outside the captured loop (reads the overflow flag)
+    bp.build(state)                        # outside the captured loop (reads the pair count)
     for chunk in ...:
         for step in chunk:                 # captured
-            solver.step(...)               # narrow phase reads bp.candidate_block / candidate_count
+            solver.step(...)               # narrow phase reads bp.candidate_block / candidate_owner / candidate_start
             bp.launch_motion(state)        # no host read, capturable
         motion, beams_changed = bp.read_watch()   # one host read per chunk
         if motion > bp.skin / 2: restore the chunk's start state, bp.build(start_state), redo it
@@ -61,12 +61,17 @@ def _grid_dims(positions: np.ndarray, cell: float, block_count: int):
     return tuple(int(d) for d in dims)
 
 
+#: factor by which the candidate capacity grows when a build needs more slots
+GROWTH = 1.5
+
+
 class BroadPhase:
-    """Candidate pairs of blocks for the narrow phase, in per-block fixed slots.
+    """Candidate pairs of blocks for the narrow phase, in a compact (CSR) list.
 
     Args:
         model: the :class:`granwarp.model.Model`.
-        max_candidates: initial slots per block ``K`` (grown automatically, to multiples of 8).
+        max_candidates: initial capacity in slots per block (the capacity is ``N max_candidates`` until
+            a build needs more; it then grows to ``max(1.5 capacity, 1.25 total)``).
         skin: Verlet skin (m): boxes are expanded by ``skin / 2`` on every side and the list stays valid
             while no vertex has moved more than ``skin / 2`` since the build. Default ``0.1`` times the
             mean block radius: the candidate count grows only a little over the zero-skin count (the
@@ -76,12 +81,18 @@ class BroadPhase:
         exclude_vertex_neighbours: rule (b): leave out pairs of one grain that share a rest-mesh vertex
             while every beam of both blocks is intact.
 
-    Arrays (Warp, on ``model.device``; ``N`` = block count, ``K`` = :attr:`max_candidates`):
-      - ``candidate_block`` (N K,) int32: partners ``j > i`` of block ``i`` in slots ``i K ..``,
-        ascending, -1 in unused slots (reallocated when K grows: recapture graphs that use it).
-      - ``candidate_count`` (N,) int32: valid slots of each block.
-      - ``counters`` (3,) int32: ``[overflow, max_needed, total]`` of the last candidate launch;
-        ``overflow`` and ``max_needed`` are (1,) views of it.
+    Arrays (Warp, on ``model.device``; ``N`` = block count, ``C`` = :attr:`capacity`):
+      - ``candidate_block`` (C,) int32: partners ``j > i`` of block ``i`` in slots
+        ``candidate_start[i] .. candidate_start[i + 1] - 1``, ascending; slots past ``total`` are stale.
+      - ``candidate_owner`` (C,) int32: the block ``i`` of each slot (stale past ``total``).
+      - ``candidate_start`` (N + 1,) int32: exclusive prefix sum of ``candidate_count``;
+        ``candidate_start[N]`` is ``total`` (read by the per-step kernels, so a captured graph stays
+        valid across builds that do not grow the capacity).
+      - ``candidate_count`` (N,) int32: partners of each block.
+        ``candidate_block``, ``candidate_owner`` (and the contact per-slot arrays) are reallocated when
+        the capacity grows (:attr:`grow_count` increments: recapture graphs that use them).
+      - ``counters`` (3,) int32: ``[0, max_needed, total]`` of the last counting pass;
+        ``overflow`` (always 0) and ``max_needed`` are (1,) views of it.
       - ``watch`` (2,) float: ``[max_motion (m), beams_changed (0/1)]``; ``max_motion`` is a (1,) view.
       - ``block_beams`` (N,) vec4i: beam ids per block, -1 padded; ``block_vertex_ids`` (N,) vec4i:
         global rest-mesh vertex ids of each block.
@@ -92,7 +103,7 @@ class BroadPhase:
         ``build_beam_intact`` (B,) int32: the beam flags the exclusions were built with.
     """
 
-    def __init__(self, model, max_candidates: int = 16, skin: float | None = None, exclude_vertex_neighbours: bool = True):
+    def __init__(self, model, max_candidates: int = 4, skin: float | None = None, exclude_vertex_neighbours: bool = True):
         if int(max_candidates) != max_candidates or max_candidates < 1:
             raise ConfigError(f"broad_phase.max_candidates must be a positive integer (got {max_candidates})")
         self.model = model
@@ -122,9 +133,16 @@ class BroadPhase:
             raise GranwarpError("more than 2^31 mesh vertices: block_vertex_ids are int32")
         self.block_vertex_ids = wp.array(tets.astype(np.int32).reshape(n, 4), dtype=wp.vec4i, device=dev)
 
+        #: largest partner count of one block in the last build (the initial slots per block before one)
         self.max_candidates = int(max_candidates)
-        self.candidate_block = wp.full(n * self.max_candidates, -1, dtype=wp.int32, device=dev)
-        self.candidate_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        #: slots of ``candidate_block`` / ``candidate_owner`` (and of the contact per-slot arrays)
+        self.capacity = max(n * self.max_candidates, 1)
+        self.candidate_block = wp.full(self.capacity, -1, dtype=wp.int32, device=dev)
+        self.candidate_owner = wp.zeros(self.capacity, dtype=wp.int32, device=dev)
+        #: counts with one extra 0 at the end, so that their exclusive scan ends with the total
+        self._count_ext = wp.zeros(n + 1, dtype=wp.int32, device=dev)
+        self.candidate_count = self._count_ext[0:n]
+        self.candidate_start = wp.zeros(n + 1, dtype=wp.int32, device=dev)
         self.counters = wp.zeros(3, dtype=wp.int32, device=dev)
         self.overflow = self.counters[kbp.OVERFLOW : kbp.OVERFLOW + 1]
         self.max_needed = self.counters[kbp.MAX_NEEDED : kbp.MAX_NEEDED + 1]
@@ -144,7 +162,7 @@ class BroadPhase:
         self._label_changed = wp.zeros(1, dtype=wp.int32, device=dev)
         #: number of candidate pairs of the last build (host int)
         self.total = 0
-        #: number of builds so far, and how many times ``max_candidates`` was grown
+        #: number of builds so far, and how many times the capacity was grown (arrays reallocated)
         self.build_count = 0
         self.grow_count = 0
 
@@ -153,9 +171,9 @@ class BroadPhase:
         """Rebuild the candidate list from ``state``; return the number of candidate pairs.
 
         ``beam_intact`` (B,) int32, optional: the beam flags to apply the exclusions with (default
-        ``state.beam_intact``). On overflow ``max_candidates`` grows to the needed count rounded up to a
-        multiple of 8 and the candidate launch is repeated, so no pair is ever dropped. The only host
-        read is that of ``counters`` after each candidate launch; resets ``max_motion`` and the
+        ``state.beam_intact``). A counting pass, a prefix sum, then a fill pass; when the pairs do not
+        fit the capacity it grows (:meth:`_grow`) before the fill, so no pair is ever dropped. The only
+        host read is that of ``counters`` after the counting pass; resets ``max_motion`` and the
         beam-change flag.
         """
         model = self.model
@@ -179,33 +197,40 @@ class BroadPhase:
         self.watch.zero_()
         if self.exclude_vertex_neighbours == 3:
             kbp.launch_fragment_labels(model, intact, self.block_fragment, self._label_changed)
-        while True:
-            self.counters.zero_()
-            kbp.launch_candidates(
-                model,
-                intact,
-                self.grid,
-                self.block_lower,
-                self.block_upper,
-                self.block_center,
-                self.block_extent,
-                self.max_extent,
-                self.block_vertex_ids,
-                self.block_beams,
-                self.exclude_vertex_neighbours,
-                self.block_fragment,
-                self.max_candidates,
-                self.candidate_block,
-                self.candidate_count,
-                self.counters,
-            )
-            counters = self.counters.numpy()
-            if counters[kbp.OVERFLOW] == 0:
-                break
-            self._grow(int(counters[kbp.MAX_NEEDED]))
-        self.total = int(counters[kbp.TOTAL])
+        self.counters.zero_()
+        self._launch(intact, kbp.COUNT_PASS)
+        wp.utils.array_scan(self._count_ext, self.candidate_start, inclusive=False)
+        counters = self.counters.numpy()
+        total = int(counters[kbp.TOTAL])
+        if total > self.capacity:
+            self._grow(total)
+        self._launch(intact, kbp.FILL_PASS)
+        self.total = total
+        self.max_candidates = int(counters[kbp.MAX_NEEDED])
         self.build_count += 1
         return self.total
+
+    def _launch(self, intact, mode):
+        kbp.launch_candidates(
+            self.model,
+            intact,
+            self.grid,
+            self.block_lower,
+            self.block_upper,
+            self.block_center,
+            self.block_extent,
+            self.max_extent,
+            self.block_vertex_ids,
+            self.block_beams,
+            self.exclude_vertex_neighbours,
+            self.block_fragment,
+            mode,
+            self.candidate_start,
+            self.candidate_block,
+            self.candidate_owner,
+            self.candidate_count,
+            self.counters,
+        )
 
     def rebuild(self, model, state, beam_intact=None) -> int:
         """Same as :meth:`build` (``model`` must be the model this broad phase was made for)."""
@@ -214,9 +239,14 @@ class BroadPhase:
         return self.build(state, beam_intact)
 
     def _grow(self, needed: int):
-        k = max(8 * ((needed + 7) // 8), self.max_candidates + 8)
-        self.max_candidates = k
-        self.candidate_block = wp.full(self.model.block_count * k, -1, dtype=wp.int32, device=self.device)
+        """Capacity for at least ``needed`` slots: ``max(1.5 capacity, 1.25 needed)``."""
+        self.resize(max(int(np.ceil(GROWTH * self.capacity)), int(np.ceil(1.25 * needed))))
+
+    def resize(self, capacity: int):
+        """Reallocate ``candidate_block`` / ``candidate_owner`` with ``capacity`` slots (contents lost)."""
+        self.capacity = max(int(capacity), 1)
+        self.candidate_block = wp.full(self.capacity, -1, dtype=wp.int32, device=self.device)
+        self.candidate_owner = wp.zeros(self.capacity, dtype=wp.int32, device=self.device)
         self.grow_count += 1
 
     # ------------------------------------------------------------------------ skin checks
@@ -249,11 +279,9 @@ class BroadPhase:
     # -------------------------------------------------------------------------- diagnostics
     def candidate_pairs(self) -> np.ndarray:
         """The candidate pairs of the last build, (M, 2) int64 with ``i < j``, sorted lexicographically."""
-        n, k = self.model.block_count, self.max_candidates
-        blocks = self.candidate_block.numpy().reshape(n, k)
-        count = self.candidate_count.numpy()
-        mask = np.arange(k)[None, :] < count[:, None]
-        rows = np.broadcast_to(np.arange(n)[:, None], (n, k))
-        pairs = np.stack([rows[mask], blocks[mask]], axis=1).astype(np.int64)
+        total = int(self.candidate_start.numpy()[-1])
+        blocks = self.candidate_block.numpy()[:total]
+        owner = self.candidate_owner.numpy()[:total]
+        pairs = np.stack([owner, blocks], axis=1).astype(np.int64)
         order = np.lexsort((pairs[:, 1], pairs[:, 0]))
         return pairs[order]

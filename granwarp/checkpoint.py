@@ -14,7 +14,8 @@ What it holds (npz keys; arrays are plain numpy, no pickles):
   belongs to, compared with the rebuilt one on resume (same positions to 1e-6 of the bed size, same
   beams), so a mesh or packing that came out differently is refused rather than silently misused;
 - block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/stats`` and the
-  broad phase's candidate slots and motion watch (``broad/candidate_block``, ``candidate_count``,
+  broad phase's compact candidate list and motion watch (``broad/candidate_block``, ``candidate_owner``,
+  ``candidate_start``, ``candidate_count``, with ``broad/capacity``,
   ``build_displacement``, ``build_orientation``, ``build_beam_intact``, ``block_fragment``, ``watch``,
   the bounds of the last build and ``counters``);
 - ``extra``: JSON of :meth:`granwarp.simulation.Simulation.extra_state` (step, time, dt, contact
@@ -51,7 +52,7 @@ from .output import atomic_write_bytes, atomic_write_text
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: compact (CSR) candidate list instead of N x K slots
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's
@@ -68,6 +69,8 @@ RESUME_FREE_KEYS = {
 
 _BROAD_ARRAYS = (
     "candidate_block",
+    "candidate_owner",
+    "candidate_start",
     "candidate_count",
     "build_displacement",
     "build_orientation",
@@ -112,6 +115,7 @@ def checkpoint_arrays(sim) -> dict:
         for name in _BROAD_ARRAYS:
             data[f"broad/{name}"] = getattr(broad, name).numpy()
         data["broad/max_candidates"] = np.array(broad.max_candidates, dtype=np.int64)
+        data["broad/capacity"] = np.array(broad.capacity, dtype=np.int64)
         data["broad/total"] = np.array(broad.total, dtype=np.int64)
         data["broad/build_count"] = np.array(broad.build_count, dtype=np.int64)
         data["broad/grow_count"] = np.array(broad.grow_count, dtype=np.int64)
@@ -258,14 +262,12 @@ def load_checkpoint(path, sim, data=None):
         )
     if contacts is not None:
         broad = contacts.broad
-        k = int(_need(data, path, "broad/max_candidates"))
-        if k != broad.max_candidates:
-            # the run had grown its slots: take the saved layout
-            broad.max_candidates = k
-            broad.candidate_block = wp.full(model.block_count * k, -1, dtype=wp.int32, device=model.device)
-            contacts.history = wp.zeros(model.block_count * k, dtype=wp.vec3, device=model.device)
-            contacts.offset = wp.zeros(model.block_count * k, dtype=float, device=model.device)
-            contacts.active_slot = wp.zeros(model.block_count * k, dtype=wp.int32, device=model.device)
+        capacity = int(_need(data, path, "broad/capacity"))
+        if capacity != broad.capacity:
+            # the run had grown its capacity: take the saved layout
+            broad.resize(capacity)
+            contacts._allocate_slots()
+        broad.max_candidates = int(_need(data, path, "broad/max_candidates"))
         for name in _BROAD_ARRAYS:
             _put(path, f"broad/{name}", _need(data, path, f"broad/{name}"), getattr(broad, name))
         _put(path, "contacts/history", _need(data, path, "contacts/history"), contacts.history)

@@ -20,57 +20,57 @@ from .kernels.block_contact import launch_block_contact, launch_remap_history
 class Contacts:
     """Preallocated block-block contact state.
 
-    - ``broad``: the :class:`BroadPhase` (candidate slots, counts, overflow counters, motion watch).
-    - ``history`` (N K,) vec3 m: tangential spring of the pair in each candidate slot.
-    - ``offset`` (N K,) float m: overlap the pair had when first evaluated, not counted as
+    - ``broad``: the :class:`BroadPhase` (compact candidate list, counts, counters, motion watch).
+    - ``history`` (capacity,) vec3 m: tangential spring of the pair in each candidate slot.
+    - ``offset`` (capacity,) float m: overlap the pair had when first evaluated, not counted as
       penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`).
     - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
+
+    The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are
+    used) and are reallocated with it (compare :attr:`layout_version`).
     """
 
-    def __init__(self, model, max_candidates: int = 16, skin: float | None = None):
+    def __init__(self, model, max_candidates: int = 4, skin: float | None = None):
         self.model = model
         # blocks of one fragment do not contact each other, except across a broken beam (see
         # granwarp.kernels.broad_phase): DESIGN's vertex-neighbour rule set off breakage cascades
         self.broad = BroadPhase(model, max_candidates=max_candidates, skin=skin, exclude_vertex_neighbours=3)
-        self.history = wp.zeros(model.block_count * self.broad.max_candidates, dtype=wp.vec3, device=model.device)
-        self.offset = wp.full(len(self.history), -1.0, dtype=float, device=model.device)
         self.stats = wp.zeros(2, dtype=float, device=model.device)
-        #: scratch of the two-pass contact stage: slots that passed the filter, and their count
-        self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
         self.active_count = wp.zeros(1, dtype=wp.int32, device=model.device)
+        self._allocate_slots()
         self._built = False
+
+    def _allocate_slots(self):
+        """Per-slot arrays for the broad phase's capacity: history 0, offset -1 (new slots)."""
+        cap, dev = self.broad.capacity, self.model.device
+        self.history = wp.zeros(cap, dtype=wp.vec3, device=dev)
+        self.offset = wp.full(cap, -1.0, dtype=float, device=dev)
+        #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
+        self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
     def build(self, state) -> int:
         """Rebuild the candidate list for ``state``, carrying each pair's tangential history over.
 
-        Returns the number of candidate pairs. Reallocates ``history`` only when the slots grew
-        (a captured graph must then be captured again: compare :attr:`layout_version`)."""
-        model, broad = self.model, self.broad
+        Returns the number of candidate pairs. Reallocates the per-slot arrays only when the
+        capacity grew (a captured graph must then be captured again: compare :attr:`layout_version`).
+        The previous list is kept only during the call (temporary copies for the remap)."""
+        broad = self.broad
         if not self._built:
             total = broad.build(state)
-            if len(self.history) != model.block_count * broad.max_candidates:
-                self.history = wp.zeros(model.block_count * broad.max_candidates, dtype=wp.vec3, device=model.device)
-                self.offset = wp.full(len(self.history), -1.0, dtype=float, device=model.device)
-                self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
+            if len(self.history) != broad.capacity:
+                self._allocate_slots()
             self._built = True
             return total
-        old_k = broad.max_candidates
-        if getattr(self, "_old_block", None) is None or len(self._old_block) != len(broad.candidate_block):
-            self._old_block = wp.empty_like(broad.candidate_block)
-            self._old_history = wp.empty_like(self.history)
-            self._old_count = wp.empty_like(broad.candidate_count)
-            self._old_offset = wp.empty_like(self.offset)
-        old_block, old_count, old_history, old_offset = self._old_block, self._old_count, self._old_history, self._old_offset
-        wp.copy(old_block, broad.candidate_block)
-        wp.copy(old_count, broad.candidate_count)
-        wp.copy(old_history, self.history)
-        wp.copy(old_offset, self.offset)
+        old_block = wp.clone(broad.candidate_block)
+        old_start = wp.clone(broad.candidate_start)
+        old_capacity = broad.capacity
         total = broad.build(state)
-        if broad.max_candidates != old_k:
-            self.history = wp.zeros(model.block_count * broad.max_candidates, dtype=wp.vec3, device=model.device)
-            self.offset = wp.zeros(len(self.history), dtype=float, device=model.device)
-            self.active_slot = wp.zeros(len(self.history), dtype=wp.int32, device=model.device)
-        launch_remap_history(model, old_block, old_count, old_history, old_offset, old_k, broad, self.history, self.offset)
+        if broad.capacity != old_capacity:
+            old_history, old_offset = self.history, self.offset
+            self._allocate_slots()
+        else:
+            old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
+        launch_remap_history(self.model, old_block, old_start, old_history, old_offset, broad, self.history, self.offset)
         return total
 
     def save(self, into=None):
@@ -82,13 +82,13 @@ class Contacts:
         return into
 
     def restore(self, saved):
-        """Put back what :meth:`save` saved under the same candidate layout."""
+        """Put back what :meth:`save` saved under the same candidate layout (and capacity)."""
         wp.copy(self.history, saved[0])
         wp.copy(self.offset, saved[1])
 
     @property
     def layout_version(self) -> int:
-        """Changes whenever the candidate arrays were reallocated."""
+        """Changes whenever the candidate arrays were reallocated (the capacity grew)."""
         return self.broad.grow_count
 
     def collide_and_apply(self, model, state_in, state_out, dt: float):

@@ -1,7 +1,7 @@
 """Block-block contact stage: common plane of each candidate pair, penalty force with friction.
 
-Two passes over the candidate slots of :class:`granwarp.broad_phase.BroadPhase` (slot ``i K + k``
-holds a partner ``j > i`` of block ``i``): a cheap filter (bounding spheres, face planes) that lists
+Two passes over the candidate slots of :class:`granwarp.broad_phase.BroadPhase` (slot ``s <
+candidate_start[N]`` holds the pair ``candidate_owner[s] = i < j = candidate_block[s]``): a cheap filter (bounding spheres, face planes) that lists
 the slots that may touch, then one thread per listed slot. The common plane of the two tets
 (:func:`granwarp.kernels.narrow_phase.tet_tet_common_plane`) gives the normal from ``i`` to ``j``, the
 overlap depth, the contact point and area; :func:`granwarp.kernels.contact_force.contact_law` gives
@@ -68,8 +68,9 @@ def contact_filter_kernel(
     block_radius: wp.array(dtype=float),
     # candidates
     candidate_block: wp.array(dtype=wp.int32),
-    candidate_count: wp.array(dtype=wp.int32),
-    max_candidates: int,
+    candidate_owner: wp.array(dtype=wp.int32),
+    candidate_start: wp.array(dtype=wp.int32),
+    block_count: int,
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -83,10 +84,9 @@ def contact_filter_kernel(
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
     the expensive pass dense, so no GPU warp waits on one thread's 44-axis search."""
     s = wp.tid()
-    i = s / max_candidates
-    k = s - i * max_candidates
-    if k >= candidate_count[i]:
+    if s >= candidate_start[block_count]:
         return
+    i = candidate_owner[s]
     j = candidate_block[s]
     x_i = block_rest_position[i] + block_displacement[i]
     x_j = block_rest_position[j] + block_displacement[j]
@@ -125,7 +125,7 @@ def block_contact_kernel(
     dt: float,
     # candidates
     candidate_block: wp.array(dtype=wp.int32),
-    max_candidates: int,
+    candidate_owner: wp.array(dtype=wp.int32),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
     # state in
@@ -147,7 +147,7 @@ def block_contact_kernel(
     if t >= active_count[0]:
         return
     s = active_slot[t]
-    i = s / max_candidates
+    i = candidate_owner[s]
     j = candidate_block[s]
     x_i = block_rest_position[i] + block_displacement[i]
     x_j = block_rest_position[j] + block_displacement[j]
@@ -205,38 +205,40 @@ def block_contact_kernel(
 @wp.kernel
 def remap_history_kernel(
     old_block: wp.array(dtype=wp.int32),
-    old_count: wp.array(dtype=wp.int32),
+    old_start: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=wp.vec3),
-    old_k: int,
-    new_block: wp.array(dtype=wp.int32),
-    new_count: wp.array(dtype=wp.int32),
-    new_k: int,
     old_offset: wp.array(dtype=float),
+    new_block: wp.array(dtype=wp.int32),
+    new_owner: wp.array(dtype=wp.int32),
+    new_start: wp.array(dtype=wp.int32),
+    block_count: int,
     new_history: wp.array(dtype=wp.vec3),
     new_offset: wp.array(dtype=float),
 ):
-    """Carry each pair's tangential history and overlap offset from the old slot layout to the new
-    one (match by key); a pair that was not listed before gets offset -1 (set on first contact)."""
+    """Carry each pair's tangential history and overlap offset from the old candidate list to the new
+    one (match by key ``(i, j)`` within block ``i``'s old range); a pair that was not listed before gets
+    offset -1 (set on first contact). Slots past the new total get zero history and offset -1."""
     s = wp.tid()
-    i = s / new_k
-    k = s - i * new_k
     h = wp.vec3(0.0)
     o = float(-1.0)
-    if k < new_count[i]:
+    if s < new_start[block_count]:
+        i = new_owner[s]
         j = new_block[s]
-        for m in range(old_count[i]):
-            if old_block[i * old_k + m] == j:
-                h = old_history[i * old_k + m]
-                o = old_offset[i * old_k + m]
+        for m in range(old_start[i], old_start[i + 1]):
+            if old_block[m] == j:
+                h = old_history[m]
+                o = old_offset[m]
     new_history[s] = h
     new_offset[s] = o
 
 
 def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count):
     """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
-    over all slots, then the common-plane pass over the slots that may touch (``active_slot`` (N K,)
-    int32 and ``active_count`` (1,) int32 are scratch, preallocated by the caller)."""
-    n = model.block_count * broad.max_candidates
+    over the capacity (slots past ``candidate_start[N]`` exit at once), then the common-plane pass over
+    the slots that may touch (``active_slot`` (capacity,) int32 and ``active_count`` (1,) int32 are
+    scratch, preallocated by the caller). No host value that changes between builds is baked in, so
+    the launches are capturable until the capacity grows."""
+    n = broad.capacity if model.block_count else 0
     if n == 0:
         return
     active_count.zero_()
@@ -248,8 +250,9 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             model.block_rest_vertices,
             model.block_radius,
             broad.candidate_block,
-            broad.candidate_count,
-            broad.max_candidates,
+            broad.candidate_owner,
+            broad.candidate_start,
+            model.block_count,
             state_in.block_displacement,
             state_in.block_orientation,
         ],
@@ -269,7 +272,7 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             model.contact_friction,
             float(dt),
             broad.candidate_block,
-            broad.max_candidates,
+            broad.candidate_owner,
             active_slot,
             active_count,
             state_in.block_displacement,
@@ -283,15 +286,16 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
     )
 
 
-def launch_remap_history(model, old_block, old_count, old_history, old_offset, old_k, broad, new_history, new_offset):
-    """Fill ``new_history`` and ``new_offset`` (N K_new,) from the previous candidate layout."""
-    n = model.block_count * broad.max_candidates
+def launch_remap_history(model, old_block, old_start, old_history, old_offset, broad, new_history, new_offset):
+    """Fill ``new_history`` and ``new_offset`` (capacity,) from the previous candidate list
+    (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` / ``old_offset`` its slots)."""
+    n = broad.capacity if model.block_count else 0
     if n == 0:
         return
     wp.launch(
         remap_history_kernel,
         dim=n,
-        inputs=[old_block, old_count, old_history, int(old_k), broad.candidate_block, broad.candidate_count, broad.max_candidates, old_offset],
+        inputs=[old_block, old_start, old_history, old_offset, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
         outputs=[new_history, new_offset],
         device=model.device,
     )

@@ -1,10 +1,14 @@
-"""Broad phase for block-block contact: per-block fixed candidate slots over a hash grid.
+"""Broad phase for block-block contact: a compact (CSR) candidate list over a hash grid.
 
-Every block ``i`` owns ``K = max_candidates`` slots ``candidate_block[i K : (i + 1) K]`` (int32) that
-hold the partners ``j > i`` found for it, in ascending order, and ``candidate_count[i]`` says how many
-are valid (the rest hold -1). The layout needs no global sort and no global counter, so a build is
-deterministic (the same on every device whatever order the hash grid visits points in) and every
-launch has a fixed size (capturable in a CUDA graph).
+Block ``i``'s partners ``j > i`` lie in ``candidate_block[candidate_start[i] : candidate_start[i + 1]]``
+(int32), in ascending order, and ``candidate_owner`` holds ``i`` for each of these slots; the list
+has ``total = candidate_start[N]`` slots, stored in arrays of a larger ``capacity``. A build is two
+launches of :func:`candidate_kernel` over the blocks: a counting pass (``candidate_count[i]``), an
+exclusive prefix sum (``wp.utils.array_scan``) giving ``candidate_start`` (N + 1,), then a fill pass
+that writes every block's partners into its own range. Every block writes only its own range in
+sorted order, so a build is deterministic (the same on every device whatever order the hash grid
+visits points in). The per-step kernels read ``total`` from ``candidate_start[N]`` on the device and
+are launched over the capacity, so a captured CUDA graph stays valid until the capacity grows.
 
 A pair ``(i, j)``, ``j > i``, is a candidate when
 
@@ -61,9 +65,12 @@ QUERY_MARGIN = wp.constant(1.0e-5)
 #: ``exclude_vertex_neighbours`` mode (f): pairs of one fragment are excluded
 EXCLUDE_FRAGMENT = wp.constant(3)
 
-OVERFLOW = wp.constant(0)  #: 1 when some block found more than K partners in the last candidate launch
-MAX_NEEDED = wp.constant(1)  #: largest number of partners ``j > i`` of one block (only written on overflow)
-TOTAL = wp.constant(2)  #: number of candidate pairs stored (sum of ``candidate_count``)
+OVERFLOW = wp.constant(0)  #: unused since the compact layout (kept 0 for the counters' layout)
+MAX_NEEDED = wp.constant(1)  #: largest number of partners ``j > i`` of one block (counting pass)
+TOTAL = wp.constant(2)  #: number of candidate pairs (sum of ``candidate_count``, counting pass)
+#: :func:`candidate_kernel` modes
+COUNT_PASS = wp.constant(0)
+FILL_PASS = wp.constant(1)
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -235,17 +242,21 @@ def candidate_kernel(
     max_extent: wp.array(dtype=float),
     exclude_vertex_neighbours: int,
     block_fragment: wp.array(dtype=wp.int32),
-    max_candidates: int,
+    mode: int,
+    candidate_start: wp.array(dtype=wp.int32),
     # outputs
     candidate_block: wp.array(dtype=wp.int32),
+    candidate_owner: wp.array(dtype=wp.int32),
     candidate_count: wp.array(dtype=wp.int32),
     counters: wp.array(dtype=wp.int32),
 ):
-    """Fill block ``i``'s ``max_candidates`` slots with its partners ``j > i`` in ascending order.
+    """Partners ``j > i`` of block ``i``: counted (``mode`` :data:`COUNT_PASS`) or written in ascending
+    order to ``candidate_block[candidate_start[i] ..]`` with ``candidate_owner = i`` (:data:`FILL_PASS`).
 
-    ``candidate_block`` (N K,) int32, ``candidate_count`` (N,) int32 (at most K); ``counters`` (3,)
-    int32, zeroed before the launch: ``[OVERFLOW]`` set to 1 and ``[MAX_NEEDED]`` raised to the true
-    partner count when a block has more than K partners, ``[TOTAL]`` += stored pairs.
+    Counting pass: ``candidate_count`` (N,) int32 <- partner counts; ``counters`` (3,) int32, zeroed
+    before the launch: ``[MAX_NEEDED]`` raised to the largest count, ``[TOTAL]`` += counts.
+    Fill pass: reads ``candidate_count`` (the exclusive scan of which is ``candidate_start``) and
+    finds the same partners (same tests on the same data); it never writes past a block's range.
     """
     i = wp.tid()
     c = block_center[i]
@@ -254,7 +265,13 @@ def candidate_kernel(
     r = block_extent[i] + max_extent[0]
     cmax = wp.max(wp.abs(c[0]), wp.max(wp.abs(c[1]), wp.abs(c[2])))
     r = r + QUERY_MARGIN * (r + cmax)
-    base = i * max_candidates
+    base = int(0)
+    limit = int(0)
+    if mode == FILL_PASS:
+        base = candidate_start[i]
+        limit = candidate_count[i]
+        if limit == 0:
+            return
     count = int(0)
     query = wp.hash_grid_query(grid, c, r)
     j = int(0)
@@ -272,26 +289,24 @@ def candidate_kernel(
                     exclude_vertex_neighbours,
                     block_fragment,
                 ):
-                    if count < max_candidates:
-                        # insertion into the sorted slots
-                        s = count
-                        while s > 0:
-                            prev = candidate_block[base + s - 1]
-                            if prev < j:
-                                break
-                            candidate_block[base + s] = prev
-                            s -= 1
-                        candidate_block[base + s] = j
+                    if mode == FILL_PASS:
+                        if count < limit:
+                            # insertion into the sorted range
+                            s = count
+                            while s > 0:
+                                prev = candidate_block[base + s - 1]
+                                if prev < j:
+                                    break
+                                candidate_block[base + s] = prev
+                                s -= 1
+                            candidate_block[base + s] = j
+                            candidate_owner[base + count] = i
                     count += 1
-    stored = wp.min(count, max_candidates)
-    for s in range(stored, max_candidates):
-        candidate_block[base + s] = -1
-    candidate_count[i] = stored
-    if count > max_candidates:
-        counters[OVERFLOW] = 1
-        wp.atomic_max(counters, MAX_NEEDED, count)
-    if stored > 0:
-        wp.atomic_add(counters, TOTAL, stored)
+    if mode == COUNT_PASS:
+        candidate_count[i] = count
+        if count > 0:
+            wp.atomic_max(counters, MAX_NEEDED, count)
+            wp.atomic_add(counters, TOTAL, count)
 
 
 @wp.kernel
@@ -365,12 +380,14 @@ def launch_candidates(
     block_beams,
     exclude_vertex_neighbours,
     block_fragment,
-    max_candidates,
+    mode,
+    candidate_start,
     candidate_block,
+    candidate_owner,
     candidate_count,
     counters,
 ):
-    """Fill the candidate slots (``counters`` must be zeroed); see :func:`candidate_kernel`."""
+    """One pass of :func:`candidate_kernel` (``counters`` zeroed before a counting pass)."""
     if model.block_count == 0:
         return
     wp.launch(
@@ -390,9 +407,10 @@ def launch_candidates(
             max_extent,
             int(exclude_vertex_neighbours),
             block_fragment,
-            int(max_candidates),
+            int(mode),
+            candidate_start,
         ],
-        outputs=[candidate_block, candidate_count, counters],
+        outputs=[candidate_block, candidate_owner, candidate_count, counters],
         device=model.device,
     )
 

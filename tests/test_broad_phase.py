@@ -158,17 +158,20 @@ def as_set(pairs):
 
 
 def check_slots(bp):
-    """Slots hold ascending partners j > i, then -1; counts match ``total``."""
-    n, k = bp.model.block_count, bp.max_candidates
-    blocks = bp.candidate_block.numpy().reshape(n, k)
+    """Compact list: ``candidate_start`` is the exclusive scan of the counts and ends with ``total``
+    (at most the capacity); each block's range holds ascending partners j > i and its owner i."""
+    n = bp.model.block_count
+    blocks = bp.candidate_block.numpy()
+    owner = bp.candidate_owner.numpy()
+    start = bp.candidate_start.numpy()
     count = bp.candidate_count.numpy()
-    assert count.sum() == bp.total
-    assert count.max(initial=0) <= k
+    assert count.sum() == bp.total == start[n] <= bp.capacity == len(blocks) == len(owner)
+    np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(count)]))
+    assert bp.max_candidates == count.max(initial=0)
+    np.testing.assert_array_equal(owner[: bp.total], np.repeat(np.arange(n), count))
     for i in np.flatnonzero(count)[:200]:
-        row = blocks[i, : count[i]]
+        row = blocks[start[i] : start[i + 1]]
         assert np.all(row > i) and np.all(np.diff(row) > 0)
-    mask = np.arange(k)[None, :] >= count[:, None]
-    assert np.all(blocks[mask] == -1)
 
 
 # ----------------------------------------------------------------------------------
@@ -278,22 +281,27 @@ def test_vertex_rule_removes_intact_neighbours(grain_mesh, device):
 
 @pytest.mark.parametrize("device", devices)
 def test_overflow_grows_capacity(cloud, device):
-    """Check that a tiny max_candidates is grown to a multiple of 8 that fits and the result is exact."""
+    """Check that a capacity too small for the pairs grows once, geometrically, to fit them with a
+    margin, and the result is exact."""
     model = cloud(device)
     bp = BroadPhase(model, max_candidates=1)
+    assert bp.capacity == model.block_count
     bp.build(model.state())
     ref = brute_pairs(*rest_boxes_f32(model, 0.5 * bp.skin))
     needed = np.bincount(ref[:, 0], minlength=model.block_count).max()
+    assert len(ref) > model.block_count
     assert bp.grow_count == 1
-    assert bp.max_candidates % 8 == 0 and needed <= bp.max_candidates < needed + 8
+    assert bp.capacity == max(int(np.ceil(1.5 * model.block_count)), int(np.ceil(1.25 * len(ref))))
+    assert bp.max_candidates == needed
     assert bp.overflow.numpy()[0] == 0
     np.testing.assert_array_equal(bp.candidate_pairs(), ref)
     check_slots(bp)
     # a second build neither grows nor changes anything
-    first = bp.candidate_block.numpy().copy()
+    first = bp.candidate_block.numpy().copy(), bp.candidate_owner.numpy().copy(), bp.candidate_start.numpy().copy()
     bp.build(model.state())
     assert bp.grow_count == 1
-    np.testing.assert_array_equal(bp.candidate_block.numpy(), first)
+    for a, b in zip((bp.candidate_block, bp.candidate_owner, bp.candidate_start), first):
+        np.testing.assert_array_equal(a.numpy(), b)
 
 
 @pytest.fixture(scope="module")
@@ -458,3 +466,53 @@ def test_fragment_mode_matches_reference(grain_mesh, device):
     ref = pairs[~same | across_crack]
     np.testing.assert_array_equal(bp.candidate_pairs(), ref)
     assert across_crack.any() and (~same).any()
+
+
+@pytest.mark.parametrize("device", devices)
+def test_history_follows_pairs_across_rebuilds(small_cloud, device):
+    """Check that a rebuild from a moved state (other pairs, same capacity, then a grown capacity)
+    carries each pair's history and offset by key and gives new pairs offset -1."""
+    from granwarp.contacts import Contacts
+
+    model = small_cloud(device)
+    n = model.block_count
+    contacts = Contacts(model, skin=0.05)
+    state = model.state()
+    contacts.build(state)
+    broad = contacts.broad
+
+    def tag():
+        """Give every listed pair a history and offset derived from its key; return key -> value."""
+        pairs = np.stack([broad.candidate_owner.numpy(), broad.candidate_block.numpy()], axis=1)[: broad.total]
+        vals = (pairs[:, 0] * 1000 + pairs[:, 1]).astype(np.float32)
+        h = np.zeros((broad.capacity, 3), np.float32)
+        o = np.full(broad.capacity, -1.0, np.float32)
+        h[: broad.total, 0], o[: broad.total] = vals, vals
+        contacts.history.assign(h)
+        contacts.offset.assign(o)
+        return dict(zip(map(tuple, pairs.tolist()), vals.tolist()))
+
+    rng = np.random.default_rng(7)
+    for shrink in (False, True):
+        before = tag()
+        version = contacts.layout_version
+        if shrink:  # pull every block towards the centre: many more pairs, the capacity grows
+            x0 = model.block_rest_position.numpy()
+            u = -0.5 * (x0 - x0.mean(axis=0))
+        else:
+            u = rng.uniform(-0.2, 0.2, size=(n, 3))
+        state.block_displacement.assign(u.astype(np.float32))
+        contacts.build(state)
+        assert (contacts.layout_version != version) == shrink
+        assert len(contacts.history) == len(contacts.offset) == broad.capacity >= broad.total
+        check_slots(broad)
+        pairs = np.stack([broad.candidate_owner.numpy(), broad.candidate_block.numpy()], axis=1)[: broad.total]
+        h, o = contacts.history.numpy()[: broad.total], contacts.offset.numpy()[: broad.total]
+        kept = 0
+        for (i, j), hx, ox in zip(pairs.tolist(), h[:, 0].tolist(), o.tolist()):
+            if (i, j) in before:
+                assert hx == ox == before[(i, j)]
+                kept += 1
+            else:
+                assert hx == 0.0 and ox == -1.0
+        assert 0 < kept < broad.total
