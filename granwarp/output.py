@@ -35,7 +35,7 @@ def atomic_write_bytes(path, data: bytes):
 
 def have_matplotlib() -> bool:
     """True when matplotlib imports; otherwise warn once on stderr (pictures are skipped, data files
-    are still written, and ``granwarp sieve`` / ``granwarp plot`` can draw them later elsewhere)."""
+    are still written, and ``granwarp sieve DIR`` redraws the sieve picture where matplotlib is)."""
     global _MPL_WARNED
     try:
         import matplotlib  # noqa: F401, PLC0415
