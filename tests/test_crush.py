@@ -172,6 +172,9 @@ BAD = [
     ("packing without container", "[packing]\ncount = 3\n", "needs a [container]"),
     ("unknown measuring wall", '[[measuring_points]]\nname = "m"\ncenter = [0, 0, 0]\nradius = 0.01\nwall = "roof"\n', "measuring_points[1].wall"),
     ("inverted box", "", "container.upper[2]"),
+    ("sideways plate in a box", "", "plate.axis"),
+    ("wall named like a box wall", '[[walls]]\nname = "base"\npoint = [0, 0, 0]\nnormal = [0, 0, 1]\n', "walls[0].name"),
+    ("grain outside the box", "", "outside the container"),
     ("negative plate speed", "", "plate.velocity"),
 ]
 
@@ -184,6 +187,10 @@ def test_bad_rig_config_exits_2(tmp_path, capsys, name, extra, needle):
         text = text.replace("[container]\nlower = [0.0, 0.0, 0.0]\nupper = [0.0802, 0.0402, 0.2]\nfriction = 0.3\n", "")
         text = text.replace("centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]", "").replace("settle = true", "")
         text = text.replace('[[measuring_points]]\nname = "left"\ncenter = [0.02, 0.02, 0.0]\nradius = 0.012\n', "")
+    if name == "sideways plate in a box":
+        text = text.replace("velocity = 0.05", 'velocity = 0.05\naxis = "x"')
+    if name == "grain outside the box":
+        text = text.replace("[0.06, 0.02, 0.0201]", "[0.07, 0.02, 0.0201]")
     if name == "inverted box":
         text = text.replace("upper = [0.0802, 0.0402, 0.2]", "upper = [0.0802, 0.0402, -0.2]")
     if name == "negative plate speed":
