@@ -341,7 +341,6 @@ def _cross_check(cfg):
         for k, axis in enumerate("xyz"):
             if k != 2 and box["upper"][k] - box["lower"][k] < d_max:
                 raise ConfigError(f"container is narrower along {axis} than the largest grain ({d_max:g} m)")
-        g["centers"] = None
     elif g["centers"] is None:
         raise ConfigError("missing key 'grains.centers': add the grain centers, or a [packing] section to deposit them")
     if g["settle"] and box is None and not any(w["normal"][2] > 0 and abs(w["normal"][0]) + abs(w["normal"][1]) == 0 for w in cfg["walls"]):
@@ -349,9 +348,9 @@ def _cross_check(cfg):
     pl = cfg["plate"]
     if pl is not None and box is not None and pl["axis"] != "z":
         raise ConfigError('plate.axis must be "z" with a [container] (the box is open at the top); use [[walls]] for other rigs')
-    reserved = ({"base"} | {n for n in ("wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")} if box is not None else set())
-    if pl is not None:
-        reserved |= {"plate"}
+    from .packing import BOX_WALL_NAMES
+
+    reserved = set(BOX_WALL_NAMES if box is not None else ()) | ({"plate"} if pl is not None else set())
     for k, w in enumerate(cfg["walls"]):
         if w["name"] in reserved:
             raise ConfigError(f"walls[{k}].name '{w['name']}' is taken by the container or the plate; choose another name")
@@ -365,9 +364,7 @@ def _cross_check(cfg):
             k = "xyz".index(pl["axis"])
             if not box["lower"][k] < pl["position"]:
                 raise ConfigError(f"plate.position ({pl['position']:g} m) must lie above container.lower[{k}]")
-    wall_names = {w["name"] for w in cfg["walls"] if w["name"]}
-    if box is not None:
-        wall_names |= {"base"}
+    wall_names = {w["name"] for w in cfg["walls"] if w["name"]} | ({"base"} if box is not None else set())
     seen = set()
     for k, mp in enumerate(cfg["measuring_points"]):
         if mp["name"] in seen:

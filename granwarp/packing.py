@@ -228,11 +228,10 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
     point_ids = [np.flatnonzero(grain_of_point == g) for g in range(count)]
     face_ids = [np.flatnonzero(face_grain == g) for g in range(count)]
     edge_ids = [_boundary_edges(faces[f]) for f in face_ids]
-    lows = np.array([points[ids, 2].min() for ids in point_ids])
     lo_all = np.array([points[ids].min(axis=0) for ids in point_ids])
     hi_all = np.array([points[ids].max(axis=0) for ids in point_ids])
     placed = np.zeros(count, dtype=bool)
-    for g in np.argsort(lows, kind="stable"):
+    for g in np.argsort(lo_all[:, 2], kind="stable"):
         pg = points[point_ids[g]]
         drop = pg[:, 2].min() - floor_z
         # grains already placed whose xy boxes overlap this one's (any height: a small grain may rest

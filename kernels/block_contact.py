@@ -24,7 +24,7 @@ wp.set_module_options({"enable_backward": False})
 
 from .contact_force import contact_law
 from .narrow_phase import tet_tet_common_plane
-from .wall_contact import block_vertex_at
+from .wall_contact import block_vertices
 
 
 @wp.func
@@ -95,14 +95,8 @@ def contact_filter_kernel(
     if not separated:
         q_i = block_orientation[i]
         q_j = block_orientation[j]
-        a0 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 0])
-        a1 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 1])
-        a2 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 2])
-        a3 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 3])
-        b0 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 0])
-        b1 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 1])
-        b2 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 2])
-        b3 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 3])
+        a0, a1, a2, a3 = block_vertices(x_i, q_i, block_rest_vertices, i)
+        b0, b1, b2, b3 = block_vertices(x_j, q_j, block_rest_vertices, j)
         separated = tets_separated_fast(a0, a1, a2, a3, b0, b1, b2, b3)
     if separated:
         history_out[s] = wp.vec3(0.0)
@@ -153,14 +147,8 @@ def block_contact_kernel(
     x_j = block_rest_position[j] + block_displacement[j]
     q_i = block_orientation[i]
     q_j = block_orientation[j]
-    a0 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 0])
-    a1 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 1])
-    a2 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 2])
-    a3 = block_vertex_at(x_i, q_i, block_rest_vertices[4 * i + 3])
-    b0 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 0])
-    b1 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 1])
-    b2 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 2])
-    b3 = block_vertex_at(x_j, q_j, block_rest_vertices[4 * j + 3])
+    a0, a1, a2, a3 = block_vertices(x_i, q_i, block_rest_vertices, i)
+    b0, b1, b2, b3 = block_vertices(x_j, q_j, block_rest_vertices, j)
     cp = tet_tet_common_plane(a0, a1, a2, a3, b0, b1, b2, b3)
     base = offset[s]
     if base < 0.0:

@@ -10,6 +10,8 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+from .integrate import damp_local  # noqa: E402
+
 
 @wp.func
 def sphere_contact(
@@ -111,10 +113,9 @@ def deposit_integrate_kernel(
     t = torque[i]
     vi = v[i]
     wi = w[i]
-    # Cundall's local damping: each force component is reduced by alpha |F| against the motion
-    for k in range(3):
-        f[k] = f[k] - local_damping * wp.abs(f[k]) * wp.sign(vi[k])
-        t[k] = t[k] - local_damping * wp.abs(t[k]) * wp.sign(wi[k])
+    # Cundall's local damping, the same as the blocks' integrator
+    f = damp_local(f, vi, local_damping)
+    t = damp_local(t, wi, local_damping)
     v[i] = vi + f * (dt / m)
     w[i] = wi + t * (dt / (0.4 * m * r * r))
     x[i] = x[i] + v[i] * dt

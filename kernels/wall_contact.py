@@ -26,6 +26,17 @@ def block_vertex_at(x: wp.vec3, q: wp.quat, rest_vertex: wp.vec3):
     return x + wp.quat_rotate(q, rest_vertex)
 
 
+@wp.func
+def block_vertices(x: wp.vec3, q: wp.quat, block_rest_vertices: wp.array(dtype=wp.vec3), i: int):
+    """The four world vertices of block ``i`` at centroid ``x`` and orientation ``q``."""
+    return (
+        block_vertex_at(x, q, block_rest_vertices[4 * i + 0]),
+        block_vertex_at(x, q, block_rest_vertices[4 * i + 1]),
+        block_vertex_at(x, q, block_rest_vertices[4 * i + 2]),
+        block_vertex_at(x, q, block_rest_vertices[4 * i + 3]),
+    )
+
+
 @wp.kernel
 def wall_contact_kernel(
     # model
@@ -74,10 +85,7 @@ def wall_contact_kernel(
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
             continue
-        v0 = block_vertex_at(x, q, block_rest_vertices[4 * i + 0])
-        v1 = block_vertex_at(x, q, block_rest_vertices[4 * i + 1])
-        v2 = block_vertex_at(x, q, block_rest_vertices[4 * i + 2])
-        v3 = block_vertex_at(x, q, block_rest_vertices[4 * i + 3])
+        v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
             wall_tangential_out[slot] = wp.vec3(0.0)

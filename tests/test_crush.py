@@ -160,9 +160,11 @@ def test_polydisperse_packing_builds_two_templates(tmp_path):
     verts = points[tets]
     vol = np.abs(np.einsum("ni,ni->n", verts[:, 1] - verts[:, 0], np.cross(verts[:, 2] - verts[:, 0], verts[:, 3] - verts[:, 0]))) / 6
     per_grain = np.bincount(grain, weights=vol)
-    # an inscribed polyhedron holds less than its sphere; at 2.5-3.3 elements per diameter, 70-95%
-    ratio = per_grain / (np.pi / 6 * d**3)
-    assert np.all((ratio > 0.7) & (ratio <= 1.0)), ratio
+    # each grain is an instance of the mesh of its own diameter (same volume to round-off)
+    from granwarp.mesh import mesh_sphere
+
+    expected = np.array([mesh_sphere(float(x), 0.012).volume for x in d])
+    np.testing.assert_allclose(per_grain, expected, rtol=1e-9)
     assert per_grain[d == 0.04].min() > 1.5 * per_grain[d == 0.03].max()
     assert layout["deposit"]["kinetic_ratio"] < 1e-4
 
