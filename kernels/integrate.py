@@ -30,6 +30,28 @@ def damp_local(f: wp.vec3, v: wp.vec3, alpha: float):
 
 
 @wp.func
+def rig_reference_velocity(
+    x: wp.vec3,
+    plate: int,
+    base: int,
+    wall_position: wp.array(dtype=wp.vec3d),
+    wall_normal: wp.array(dtype=wp.vec3),
+    wall_velocity: wp.array(dtype=wp.vec3),
+):
+    """Velocity (m/s) of the homogeneous compression field of a plate rig at ``x``: zero on the base,
+    the plate's velocity on the plate, linear in between; zero without a plate and a base."""
+    if plate < 0 or base < 0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    n = wall_normal[base]
+    p_base = wp.vec3(wall_position[base])
+    gap = wp.dot(wp.vec3(wall_position[plate]) - p_base, n)
+    if gap <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    s = wp.clamp(wp.dot(x - p_base, n) / gap, 0.0, 1.0)
+    return wall_velocity[plate] * s
+
+
+@wp.func
 def world_inverse_inertia_times(q: wp.quat, inv_inertia_body: wp.mat33, x: wp.vec3):
     """Return ``R I_body^-1 R^T x``."""
     return wp.quat_rotate(q, inv_inertia_body * wp.quat_rotate_inv(q, x))
@@ -41,11 +63,17 @@ def integrate_blocks_kernel(
     block_mass: wp.array(dtype=float),
     block_inv_mass: wp.array(dtype=float),
     block_inv_inertia: wp.array(dtype=wp.mat33),
+    block_rest_position: wp.array(dtype=wp.vec3),
+    wall_normal: wp.array(dtype=wp.vec3),
+    plate: int,
+    base: int,
     # control
     gravity: wp.array(dtype=wp.vec3),
+    wall_velocity: wp.array(dtype=wp.vec3),
     local_damping: float,
     dt: float,
     # state in
+    wall_position: wp.array(dtype=wp.vec3d),
     block_displacement_in: wp.array(dtype=wp.vec3),
     block_orientation_in: wp.array(dtype=wp.quat),
     block_velocity_in: wp.array(dtype=wp.vec3),
@@ -66,7 +94,12 @@ def integrate_blocks_kernel(
     f = block_force[i] + block_mass[i] * gravity[0]
     t = block_torque[i]
     if local_damping > 0.0:
-        f = damp_local(f, v, local_damping)
+        # damp the fluctuation about the rig's homogeneous compression, not the compression itself:
+        # damping the absolute velocity of a bed squeezed at a steady rate would hold it up (a
+        # phantom support, plate load > base + side walls + weight) by alpha * sum |f_axis|
+        x = block_rest_position[i] + block_displacement_in[i]
+        v_ref = rig_reference_velocity(x, plate, base, wall_position, wall_normal, wall_velocity)
+        f = damp_local(f, v - v_ref, local_damping)
         t = damp_local(t, w, local_damping)
 
     v_new = v + f * (block_inv_mass[i] * dt)
@@ -96,9 +129,15 @@ def launch_integrate(model, state_in, state_out, control, dt):
             model.block_mass,
             model.block_inv_mass,
             model.block_inv_inertia,
+            model.block_rest_position,
+            model.wall_normal,
+            int(getattr(model, "plate_wall", -1)),
+            int(getattr(model, "base_wall", -1)),
             control.gravity,
+            control.wall_velocity,
             float(control.local_damping),
             float(dt),
+            state_in.wall_position,
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,
