@@ -237,14 +237,39 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
         # grains already placed whose xy boxes overlap this one's (any height: a small grain may rest
         # on the shoulder of a larger one)
         near = placed & np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
-        for h in np.flatnonzero(near):
+        tris_g = points[faces[face_ids[g]]]
+        edges_g = points[edge_ids[g]]
+        lo_g = lo_all[g, 2]
+        # the highest neighbours first; every gap to h is at least lo_g - hi_h, so the candidates
+        # that cannot beat the drop found so far are skipped (exact pruning: same result, fewer pairs)
+        for h in sorted(np.flatnonzero(near), key=lambda k: -hi_all[k, 2]):
+            hi_h = hi_all[h, 2]
+            if lo_g - hi_h >= drop:
+                break
             ph = points[point_ids[h]]
             tris_h = points[faces[face_ids[h]]]
-            tris_g = points[faces[face_ids[g]]]
-            down = _vertical_gap_down(pg, tris_h)
+            edges_h = points[edge_ids[h]]
+            # a feature of g at height z can only drop less than `drop` onto h if z - hi_h < drop,
+            # a feature of h at height z only catch g if lo_g - z < drop, and either must lie over
+            # the other grain's xy box
+            def over(x, k):  # (n, 3) points or (n, m, 3) features: xy box of x meets grain k's
+                x_lo = x[..., :2] if x.ndim == 2 else x[..., :2].min(axis=1)
+                x_hi = x[..., :2] if x.ndim == 2 else x[..., :2].max(axis=1)
+                return np.all(x_hi >= lo_all[k, :2], axis=1) & np.all(x_lo <= hi_all[k, :2], axis=1)
+
+            down = _vertical_gap_down(
+                pg[(pg[:, 2] < hi_h + drop) & over(pg, h)], tris_h[(tris_h[:, :, 2].max(axis=1) > lo_g - drop) & over(tris_h, g)]
+            )
             # points of h below g's triangles: the same gap seen from underneath (mirror z)
-            up = _vertical_gap_down(ph * [1, 1, -1], tris_g * [1, 1, -1])
-            edges = _vertical_gap_edges(points[edge_ids[g]], points[edge_ids[h]])
+            mirror = np.array([1.0, 1.0, -1.0])
+            up = _vertical_gap_down(
+                ph[(ph[:, 2] > lo_g - drop) & over(ph, g)] * mirror,
+                tris_g[(tris_g[:, :, 2].min(axis=1) < hi_h + drop) & over(tris_g, h)] * mirror,
+            )
+            edges = _vertical_gap_edges(
+                edges_g[(edges_g[:, :, 2].min(axis=1) < hi_h + drop) & over(edges_g, h)],
+                edges_h[(edges_h[:, :, 2].max(axis=1) > lo_g - drop) & over(edges_h, g)],
+            )
             drop = min(drop, down, up, edges)
         if np.isfinite(drop) and drop > 0.0:
             points[point_ids[g], 2] -= drop
