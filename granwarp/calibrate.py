@@ -321,14 +321,52 @@ def compression_test(mesh: TetMesh, beam_young: float, beam_poisson: float, kapp
 
 
 # --------------------------------------------------------------------------- cache
-def _cache_file(kind: str, params: dict, cache_dir=None) -> tuple[Path, str]:
+def _gmsh_version_or_none():
+    """The installed gmsh's version, or None where gmsh is absent (a GPU node meshing from the cache)."""
     from .mesh import _gmsh_version
 
-    params = dict(params, kind=kind, revision=CALIBRATION_REVISION, gmsh=_gmsh_version())
+    try:
+        return _gmsh_version()
+    except MeshError:
+        return None
+
+
+def _cache_file(kind: str, params: dict, cache_dir=None) -> tuple[Path, str]:
+    params = dict(params, kind=kind, revision=CALIBRATION_REVISION, gmsh=_gmsh_version_or_none())
     key = json.dumps(params, sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     return folder / f"calibration_{kind}_{digest}.json", key
+
+
+#: calibrations shipped with granwarp (``granwarp/calibrations.json``): the examples' materials and
+#: mesh sizes, so that ``calibrated = true`` runs on a clean checkout. Each entry holds the ``kind``,
+#: the ``params`` of the cache key without the gmsh version (meshes of other gmsh versions differ in
+#: detail, not in statistics), the ``result`` and its ``source`` (command, device, gmsh version).
+PACKAGED_CALIBRATIONS = Path(__file__).with_name("calibrations.json")
+
+
+def _packaged_key(kind: str, params: dict) -> str:
+    return json.dumps(dict(params, kind=kind, revision=CALIBRATION_REVISION), sort_keys=True)
+
+
+def _read_packaged(kind: str, params: dict):
+    """The shipped calibration for ``params`` (a dict as for :func:`_cache_file`), or None."""
+    try:
+        entries = json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"]
+    except (OSError, ValueError, KeyError):
+        return None
+    key = _packaged_key(kind, params)
+    for entry in entries:
+        if _packaged_key(entry["kind"], entry["params"]) == key:
+            return entry["result"]
+    return None
+
+
+def _lookup(kind: str, params: dict, cache_dir=None):
+    """A calibration result from the user's cache (same gmsh version), else the shipped table, else None."""
+    found = _read_json(*_cache_file(kind, params, cache_dir))
+    return found if found is not None else _read_packaged(kind, params)
 
 
 def _read_json(path: Path, key: str):
@@ -378,7 +416,7 @@ def calibrate_stiffness(young: float, poisson: float, mesh_size: float, kappa: f
     Raises GranwarpError naming ``material.poisson`` when the lattice cannot reach it."""
     params = dict(stiffness_params(mesh_size, kappa, side), poisson=round(float(poisson), 6), tol=float(tol))
     path, key = _cache_file("stiffness", params, cache_dir)
-    cached = _read_json(path, key) if use_cache else None
+    cached = _lookup("stiffness", params, cache_dir) if use_cache else None
     say = log or (lambda msg: None)
     if cached is None:
         mesh = mesh_box(params["side"], mesh_size, cache_dir=cache_dir)
@@ -621,7 +659,7 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
     params = strength_params(material, diameter, mesh_size)
     path, key = _cache_file("strength", params, cache_dir)
     if use_cache:
-        cached = _read_json(path, key)
+        cached = _lookup("strength", params, cache_dir)
         if cached is not None and cached.get("orientations", 0) >= orientations:
             return cached
     target = hiramatsu_oka_force(material["tensile_strength"], diameter)
@@ -710,7 +748,7 @@ def apply_calibration(material, cfg: dict) -> None:
     hint = "run 'granwarp calibrate CONFIG' first (or give material.beam_young etc. explicitly)"
     if material.beam_young is None or material.beam_poisson is None:
         params = dict(stiffness_params(h, material.shear_coefficient), poisson=round(float(material.poisson), 6), tol=1.0e-3)
-        found = _read_json(*_cache_file("stiffness", params))
+        found = _lookup("stiffness", params)
         if found is None:
             raise ConfigError(f"material.calibrated = true but no stiffness calibration is cached for mesh size {h:g} m and poisson {material.poisson:g}; {hint}")
         if material.beam_young is None:
@@ -719,7 +757,7 @@ def apply_calibration(material, cfg: dict) -> None:
             material.beam_poisson = found["beam_poisson"]
     if material.beam_tensile_strength is None or material.beam_shear_strength is None:
         m = dict(cfg["material"], beam_young=material.beam_young, beam_poisson=material.beam_poisson)
-        found = _read_json(*_cache_file("strength", strength_params(m, _grain_diameter(cfg), h)))
+        found = _lookup("strength", strength_params(m, _grain_diameter(cfg), h))
         if found is None:
             raise ConfigError(f"material.calibrated = true but no strength calibration is cached for this material and a {cfg['grains']['diameter']:g} m sphere at mesh size {h:g} m; {hint}")
         if material.beam_tensile_strength is None:

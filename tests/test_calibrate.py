@@ -162,3 +162,26 @@ def test_cli_writes_a_runnable_calibrated_config(tmp_path, cache):
     model = build_model(cfg, "cpu")
     assert model.material.beam_young == cfg["material"]["beam_young"]
     assert main(["calibrate", str(tmp_path / "missing.toml"), "--quiet"]) == 2
+
+
+def test_shipped_calibration_serves_an_empty_cache(cache):
+    """Check that calibrated = true with an empty cache takes the beams of the shipped table
+    (granwarp/calibrations.json) for the 10 mm concrete entry, and that the table's stiffness entry
+    is what a fresh calibration computes."""
+    import json
+
+    from granwarp.calibrate import PACKAGED_CALIBRATIONS
+    from granwarp.config import validate
+    from granwarp.simulation import build_model
+
+    entries = json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"]
+    strength = next(e for e in entries if e["kind"] == "strength" and e["params"]["mesh_size"] == 0.01)
+    stiffness = next(e for e in entries if e["kind"] == "stiffness" and e["params"]["mesh_size"] == 0.01)
+    cfg = validate({"simulation": {"duration": 1e-4}, "material": {"calibrated": True}, "grains": {"mesh_size": 0.01, "centers": [[0, 0, 0.03]]}})
+    model = build_model(cfg, "cpu")
+    assert not list(cache.glob("calibration_*.json"))  # nothing computed: all from the table
+    assert model.material.beam_tensile_strength == strength["result"]["beam_tensile_strength"]
+    np.testing.assert_allclose(model.material.beam_young, 30.0e9 / stiffness["result"]["young_ratio"], rtol=1e-12)
+    fresh = calibrate_stiffness(30.0e9, 0.2, 0.01, use_cache=False)
+    np.testing.assert_allclose(fresh["young_ratio"], stiffness["result"]["young_ratio"], rtol=1e-3)
+    np.testing.assert_allclose(fresh["beam_poisson"], stiffness["result"]["beam_poisson"], rtol=1e-2)
