@@ -13,14 +13,15 @@ What it holds (npz keys; arrays are plain numpy, no pickles):
 - ``model/block_rest_position`` (N,3) float64 and ``model/beam_blocks`` (B,2): the model the state
   belongs to, compared with the rebuilt one on resume (same positions to 1e-6 of the bed size, same
   beams), so a mesh or packing that came out differently is refused rather than silently misused;
-- block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/stats`` and the
+- block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/work``, ``contacts/stats`` and the
   broad phase's compact candidate list and motion watch (``broad/candidate_block``, ``candidate_owner``,
   ``candidate_start``, ``candidate_count``, with ``broad/capacity``,
   ``build_displacement``, ``build_orientation``, ``build_beam_intact``, ``block_fragment``, ``watch``,
   the bounds of the last build and ``counters``);
 - ``extra``: JSON of :meth:`granwarp.simulation.Simulation.extra_state` (step, time, dt, contact
   rebuild counters, the adaptive chunk length, history cadence, frame index and the frames.pvd
-  entries so far, stepping seconds, and whatever else a run keeps as scalars).
+  entries so far, stepping seconds, the start state's energy-budget terms, and whatever else a run
+  keeps as scalars).
 
 Why this is bit-identical: the candidate list, the per-slot tangential history and overlap offset,
 the build pose the motion watch compares against, the watch itself and the adaptive chunk length
@@ -52,7 +53,7 @@ from .output import atomic_write_bytes, atomic_write_text
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 2  # 2: compact (CSR) candidate list instead of N x K slots
+FORMAT_VERSION = 3  # 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's
@@ -110,6 +111,7 @@ def checkpoint_arrays(sim) -> dict:
     if contacts is not None:
         data["contacts/history"] = contacts.history.numpy()
         data["contacts/offset"] = contacts.offset.numpy()
+        data["contacts/work"] = contacts.work.numpy()
         data["contacts/stats"] = contacts.stats.numpy()
         broad = contacts.broad
         for name in _BROAD_ARRAYS:
@@ -272,6 +274,7 @@ def load_checkpoint(path, sim, data=None):
             _put(path, f"broad/{name}", _need(data, path, f"broad/{name}"), getattr(broad, name))
         _put(path, "contacts/history", _need(data, path, "contacts/history"), contacts.history)
         _put(path, "contacts/offset", _need(data, path, "contacts/offset"), contacts.offset)
+        _put(path, "contacts/work", _need(data, path, "contacts/work"), contacts.work)
         _put(path, "contacts/stats", _need(data, path, "contacts/stats"), contacts.stats)
         broad.total = int(_need(data, path, "broad/total"))
         broad.build_count = int(_need(data, path, "broad/build_count"))

@@ -24,6 +24,8 @@ class Contacts:
     - ``history`` (capacity,) vec3 m: tangential spring of the pair in each candidate slot.
     - ``offset`` (capacity,) float m: overlap the pair had when first evaluated, not counted as
       penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`).
+    - ``work`` (capacity,) float64 J: work done on the springs of the pair in each slot since it
+      closed, the energy that contact holds (see :mod:`granwarp.kernels.block_contact`).
     - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
 
     The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are
@@ -41,10 +43,11 @@ class Contacts:
         self._built = False
 
     def _allocate_slots(self):
-        """Per-slot arrays for the broad phase's capacity: history 0, offset -1 (new slots)."""
+        """Per-slot arrays for the broad phase's capacity: history 0, offset -1 (new slots), work 0."""
         cap, dev = self.broad.capacity, self.model.device
         self.history = wp.zeros(cap, dtype=wp.vec3, device=dev)
         self.offset = wp.full(cap, -1.0, dtype=float, device=dev)
+        self.work = wp.zeros(cap, dtype=wp.float64, device=dev)
         #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
         self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
@@ -66,25 +69,27 @@ class Contacts:
         old_capacity = broad.capacity
         total = broad.build(state)
         if broad.capacity != old_capacity:
-            old_history, old_offset = self.history, self.offset
+            old_history, old_offset, old_work = self.history, self.offset, self.work
             self._allocate_slots()
         else:
-            old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
-        launch_remap_history(self.model, old_block, old_start, old_history, old_offset, broad, self.history, self.offset)
+            old_history, old_offset, old_work = wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work)
+        launch_remap_history(self.model, old_block, old_start, old_history, old_offset, old_work, broad, self.history, self.offset, self.work)
         return total
 
     def save(self, into=None):
-        """Copy of the per-slot history and offset (for redoing steps); ``into`` reuses arrays."""
+        """Copy of the per-slot history, offset and work (for redoing steps); ``into`` reuses arrays."""
         if into is None or len(into[0]) != len(self.history):
-            return (wp.clone(self.history), wp.clone(self.offset))
+            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work))
         wp.copy(into[0], self.history)
         wp.copy(into[1], self.offset)
+        wp.copy(into[2], self.work)
         return into
 
     def restore(self, saved):
         """Put back what :meth:`save` saved under the same candidate layout (and capacity)."""
         wp.copy(self.history, saved[0])
         wp.copy(self.offset, saved[1])
+        wp.copy(self.work, saved[2])
 
     @property
     def layout_version(self) -> int:
@@ -92,7 +97,8 @@ class Contacts:
         return self.broad.grow_count
 
     def collide_and_apply(self, model, state_in, state_out, dt: float):
-        """Contact loads of all candidate pairs into ``state_in``; friction work into ``state_out``."""
+        """Contact loads of all candidate pairs into ``state_in``; spring work into :attr:`work`,
+        friction, dashpot and the work left by opened contacts into ``state_out``."""
         self.stats.zero_()
         launch_block_contact(
             model,
@@ -106,8 +112,14 @@ class Contacts:
             dt,
             self.active_slot,
             self.active_count,
+            self.work,
+            energy_out=state_out,
         )
         self.broad.launch_motion(state_in)
+
+    def held_energy(self) -> float:
+        """Energy (J) the springs of the touching block pairs hold: the sum of :attr:`work` (one host read)."""
+        return float(self.work.numpy().sum())
 
     def read_stats(self):
         """``(active contacts, deepest overlap in m)`` of the last step (one host read)."""

@@ -76,7 +76,24 @@ class State:
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
-      - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation.
+      - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation (the elastic
+        energy of the beams at the step they broke; the Coulomb slip of the contacts).
+      - Energy budget accumulators, float64 J, booked on the device every step (each thread adds to
+        the bin of the block or beam it owns, so there is no contended atomic; only the sums mean
+        something, :func:`granwarp.simulation.energy_budget` takes them at output):
+        ``block_energy_damping`` (N,) work taken by Cundall local damping (force and torque, on the
+        mid-step velocities relative to the rig's reference field), ``block_work_damping_reference``
+        (N,) the work the local damping force does along that field (any sign; see
+        :mod:`granwarp.kernels.integrate`), ``beam_energy_damping`` (B,) work taken by the beams' dashpots
+        (``beta d_dot^T K d_dot dt``), ``block_energy_dashpot`` (N,) work taken by the normal dashpots
+        of the contacts (wall contacts in the block's bin, a block pair in the bin of its second
+        block), ``block_energy_contact_loss`` (N,) the work left in the springs of contacts that
+        opened (the contact law is not conservative: positive when it kept energy, negative when it
+        gave back more than it took), booked the same way.
+      - ``wall_contact_work`` (N W,) float64 J: work done on the springs (normal and tangential, the
+        friction share taken out) of each block-wall contact since it closed: the energy it holds.
+        (The block pairs keep theirs in :attr:`granwarp.contacts.Contacts.work`.)
+      - ``wall_work`` (W,) float64 J: work of each wall on the blocks (``-wall_force . v_wall dt``).
       - ``step_counter`` (1,) int32: steps taken (counted on the device).
       - ``plate_peak_force`` (1,) N: largest plate load so far; ``plate_work`` (1,) float64 J: work of
         the plate on the blocks; ``stop_step`` (1,) int32: the step at which the plate load first
@@ -107,6 +124,13 @@ class State:
         self.plate_peak_force = wp.zeros(1, dtype=float, device=device)
         self.plate_work = wp.zeros(1, dtype=wp.float64, device=device)
         self.stop_step = wp.full(1, -1, dtype=wp.int32, device=device)
+        self.block_energy_damping = wp.zeros(n, dtype=wp.float64, device=device)
+        self.block_work_damping_reference = wp.zeros(n, dtype=wp.float64, device=device)
+        self.beam_energy_damping = wp.zeros(model.beam_count, dtype=wp.float64, device=device)
+        self.block_energy_dashpot = wp.zeros(n, dtype=wp.float64, device=device)
+        self.block_energy_contact_loss = wp.zeros(n, dtype=wp.float64, device=device)
+        self.wall_contact_work = wp.zeros(n * model.wall_count, dtype=wp.float64, device=device)
+        self.wall_work = wp.zeros(model.wall_count, dtype=wp.float64, device=device)
 
     #: names of the arrays that make up the complete state (checkpoints save exactly these)
     array_names = (
@@ -128,10 +152,31 @@ class State:
         "plate_peak_force",
         "plate_work",
         "stop_step",
+        "block_energy_damping",
+        "block_work_damping_reference",
+        "beam_energy_damping",
+        "block_energy_dashpot",
+        "block_energy_contact_loss",
+        "wall_contact_work",
+        "wall_work",
     )
 
-    #: per-run scalars that a step carries over from ``state_in`` when ``state_out`` is another State
-    carried_names = ("energy_broken", "energy_friction", "step_counter", "plate_peak_force", "plate_work", "stop_step")
+    #: per-run scalars and energy accumulators that a step carries over from ``state_in`` when
+    #: ``state_out`` is another State
+    carried_names = (
+        "energy_broken",
+        "energy_friction",
+        "step_counter",
+        "plate_peak_force",
+        "plate_work",
+        "stop_step",
+        "block_energy_damping",
+        "block_work_damping_reference",
+        "beam_energy_damping",
+        "block_energy_dashpot",
+        "block_energy_contact_loss",
+        "wall_work",
+    )
 
     def set_velocities(self, model: Model, velocity, angular_velocity):
         """Set block velocities (N,3) m/s and angular velocities (N,3) rad/s (world frame) from numpy,

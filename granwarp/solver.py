@@ -35,7 +35,7 @@ class Solver:
         state_in.block_torque.zero_()
         state_in.wall_force.zero_()
         state_in.measure_force.zero_()
-        launch_beam_forces(model, state_in, state_out)
+        launch_beam_forces(model, state_in, state_out, dt)
         launch_wall_contact(model, state_in, state_out, control, dt)
         if contacts is not None:
             contacts.collide_and_apply(model, state_in, state_out, dt)

@@ -19,6 +19,10 @@ does not accumulate in the beam state:
 Failure (checked on the elastic part only, at the bond section half-way along the beam): tensile
 ``N/A + |M| r / I > sigma_t`` or shear ``|V|/A + |T| r / J > tau_c``; a broken beam never acts again and its elastic energy is booked as
 dissipated.
+
+Energy booking (float64 J): a broken beam's elastic energy goes to ``energy_broken`` (one atomic at
+the step it breaks: rare); the dashpot's work ``beta d_dot^T K d_dot dt`` (>= 0, with the deformation
+rates of the step) to the beam's own bin of ``beam_energy_damping`` (the thread owns it: no atomic).
 """
 
 import warp as wp
@@ -175,11 +179,13 @@ def beam_forces_kernel(
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_velocity: wp.array(dtype=wp.vec3),
     beam_intact_in: wp.array(dtype=wp.int32),
+    dt: float,
     # outputs
     beam_intact_out: wp.array(dtype=wp.int32),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     energy_broken: wp.array(dtype=wp.float64),
+    beam_energy_damping: wp.array(dtype=wp.float64),
 ):
     b = wp.tid()
     if beam_intact_in[b] == 0:
@@ -225,6 +231,10 @@ def beam_forces_kernel(
 
     beta = beam_damping[b]
     rates = beam_local_loads(dd_loc, dth_i_loc, dth_j_loc, L, ka, kt, kb, phi)
+    if beta > 0.0:
+        # dashpot power beta d_dot^T K d_dot (the element's damping loads times the deformation rates)
+        power = beta * (wp.dot(rates.force_j, dd_loc) + wp.dot(rates.moment_i, dth_i_loc) + wp.dot(rates.moment_j, dth_j_loc))
+        beam_energy_damping[b] = beam_energy_damping[b] + wp.float64(power * dt)
     # loads on the blocks are minus the element's resisting loads; back to world: x_world = R_m F^T x_loc
     frame_t = wp.transpose(frame)
     f_j = -wp.quat_rotate(q_m, frame_t * (elastic.force_j + beta * rates.force_j))
@@ -284,8 +294,10 @@ def beam_measure_kernel(
     beam_stress_out[b] = beam_stress(loads, beam_area[b], beam_rest_length[b])
 
 
-def launch_beam_forces(model, state_in, state_out):
-    """Accumulate beam loads into ``state_in.block_force/torque`` and write ``state_out.beam_intact``."""
+def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
+    """Accumulate beam loads into ``state_in.block_force/torque``, write ``state_out.beam_intact`` and
+    book the broken beams' energy and the dashpots' work of a step of ``dt`` (s; 0 books no dashpot
+    work: a load evaluation only) into ``state_out``."""
     if model.beam_count == 0:
         return
     wp.launch(
@@ -309,8 +321,15 @@ def launch_beam_forces(model, state_in, state_out):
             state_in.block_velocity,
             state_in.block_angular_velocity,
             state_in.beam_intact,
+            float(dt),
         ],
-        outputs=[state_out.beam_intact, state_in.block_force, state_in.block_torque, state_out.energy_broken],
+        outputs=[
+            state_out.beam_intact,
+            state_in.block_force,
+            state_in.block_torque,
+            state_out.energy_broken,
+            state_out.beam_energy_damping,
+        ],
         device=model.device,
     )
 

@@ -16,6 +16,13 @@ had when it was first evaluated (``offset``, -1 = new slot) and pushes only on `
 the offset only ever decreases (``offset = min(offset, depth)``), so once the blocks separate the pair
 is a plain contact. Pairs that enter the list apart (every pair of two grains, the skin sees to that)
 get offset 0.
+
+Energy (float64 J, see :mod:`granwarp.kernels.contact_force`): the spring work accumulates in the
+slot (``work``, carried over rebuilds like the history: the energy that contact holds); when the pair
+opens, what is left there (the law is not conservative) moves to the bin of the pair's second block
+``j`` in ``block_energy_contact_loss``, and the dashpot work of each step goes to ``j``'s bin of
+``block_energy_dashpot`` (an atomic on a per-block address, which few threads share, instead of one
+global address that every contact of a GPU step would queue on).
 """
 
 import warp as wp
@@ -79,6 +86,8 @@ def contact_filter_kernel(
     offset: wp.array(dtype=float),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
+    work: wp.array(dtype=wp.float64),
+    block_energy_contact_loss: wp.array(dtype=wp.float64),
 ):
     """Pass 1: cheap separation tests (bounding spheres, then the 8 face planes) on every candidate
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
@@ -101,6 +110,9 @@ def contact_filter_kernel(
     if separated:
         history_out[s] = wp.vec3(0.0)
         offset[s] = 0.0
+        if work[s] != wp.float64(0.0):
+            wp.atomic_add(block_energy_contact_loss, j, work[s])
+            work[s] = wp.float64(0.0)
         return
     slot = wp.atomic_add(active_count, 0, 1)
     active_slot[slot] = s
@@ -135,6 +147,9 @@ def block_contact_kernel(
     block_torque: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
     energy_friction: wp.array(dtype=wp.float64),
+    work: wp.array(dtype=wp.float64),
+    block_energy_dashpot: wp.array(dtype=wp.float64),
+    block_energy_contact_loss: wp.array(dtype=wp.float64),
 ):
     """Pass 2: common plane and contact law of each slot that passed :func:`contact_filter_kernel`."""
     t = wp.tid()
@@ -158,6 +173,9 @@ def block_contact_kernel(
     depth = cp.depth - base
     if depth <= 0.0 or cp.area <= 0.0:
         history_out[s] = wp.vec3(0.0)
+        if work[s] != wp.float64(0.0):
+            wp.atomic_add(block_energy_contact_loss, j, work[s])
+            work[s] = wp.float64(0.0)
         return
     arm_i = cp.point - x_i
     arm_j = cp.point - x_j
@@ -188,6 +206,8 @@ def block_contact_kernel(
     wp.atomic_max(stats, 1, depth)
     if load.friction_work > 0.0:
         wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+    work[s] = work[s] + wp.float64(load.spring_work)
+    wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
 
 
 @wp.kernel
@@ -196,19 +216,23 @@ def remap_history_kernel(
     old_start: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=wp.vec3),
     old_offset: wp.array(dtype=float),
+    old_work: wp.array(dtype=wp.float64),
     new_block: wp.array(dtype=wp.int32),
     new_owner: wp.array(dtype=wp.int32),
     new_start: wp.array(dtype=wp.int32),
     block_count: int,
     new_history: wp.array(dtype=wp.vec3),
     new_offset: wp.array(dtype=float),
+    new_work: wp.array(dtype=wp.float64),
 ):
     """Carry each pair's tangential history and overlap offset from the old candidate list to the new
     one (match by key ``(i, j)`` within block ``i``'s old range); a pair that was not listed before gets
-    offset -1 (set on first contact). Slots past the new total get zero history and offset -1."""
+    offset -1 (set on first contact). Slots past the new total get zero history and offset -1. The
+    spring work goes with the history (a pair leaves the list only after it opened, which emptied it)."""
     s = wp.tid()
     h = wp.vec3(0.0)
     o = float(-1.0)
+    e = wp.float64(0.0)
     if s < new_start[block_count]:
         i = new_owner[s]
         j = new_block[s]
@@ -216,17 +240,22 @@ def remap_history_kernel(
             if old_block[m] == j:
                 h = old_history[m]
                 o = old_offset[m]
+                e = old_work[m]
     new_history[s] = h
     new_offset[s] = o
+    new_work[s] = e
 
 
-def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count):
+def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count, work, energy_out=None):
     """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
     over the capacity (slots past ``candidate_start[N]`` exit at once), then the common-plane pass over
     the slots that may touch (``active_slot`` (capacity,) int32 and ``active_count`` (1,) int32 are
     scratch, preallocated by the caller). No host value that changes between builds is baked in, so
-    the launches are capturable until the capacity grows."""
+    the launches are capturable until the capacity grows. ``work`` (capacity,) float64: the spring
+    work held by each slot's contact; ``energy_out``: the State whose ``block_energy_dashpot`` /
+    ``block_energy_contact_loss`` bins take the energy of the step (default ``state_in``)."""
     n = broad.capacity if model.block_count else 0
+    energy_out = state_in if energy_out is None else energy_out
     if n == 0:
         return
     active_count.zero_()
@@ -244,7 +273,7 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             state_in.block_displacement,
             state_in.block_orientation,
         ],
-        outputs=[history_out, offset, active_slot, active_count],
+        outputs=[history_out, offset, active_slot, active_count, work, energy_out.block_energy_contact_loss],
         device=model.device,
     )
     wp.launch(
@@ -269,21 +298,32 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             state_in.block_angular_velocity,
             history_in,
         ],
-        outputs=[history_out, offset, state_in.block_force, state_in.block_torque, stats, energy_friction],
+        outputs=[
+            history_out,
+            offset,
+            state_in.block_force,
+            state_in.block_torque,
+            stats,
+            energy_friction,
+            work,
+            energy_out.block_energy_dashpot,
+            energy_out.block_energy_contact_loss,
+        ],
         device=model.device,
     )
 
 
-def launch_remap_history(model, old_block, old_start, old_history, old_offset, broad, new_history, new_offset):
-    """Fill ``new_history`` and ``new_offset`` (capacity,) from the previous candidate list
-    (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` / ``old_offset`` its slots)."""
+def launch_remap_history(model, old_block, old_start, old_history, old_offset, old_work, broad, new_history, new_offset, new_work):
+    """Fill ``new_history``, ``new_offset`` and ``new_work`` (capacity,) from the previous candidate
+    list (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` / ``old_offset`` /
+    ``old_work`` its slots)."""
     n = broad.capacity if model.block_count else 0
     if n == 0:
         return
     wp.launch(
         remap_history_kernel,
         dim=n,
-        inputs=[old_block, old_start, old_history, old_offset, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
-        outputs=[new_history, new_offset],
+        inputs=[old_block, old_start, old_history, old_offset, old_work, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
+        outputs=[new_history, new_offset, new_work],
         device=model.device,
     )

@@ -8,6 +8,14 @@ Tangential: an incremental spring ``s += v_t dt`` (the history, m) kept per cont
 into the current contact plane (length kept), ``Ft = -ks A s``, capped by Coulomb ``|Ft| <= mu Fn``
 (on sliding the spring is shortened to the cap, and the work of the slip is booked as friction
 dissipation).
+
+Energy of the step (J, on the relative velocity at the contact point, so the three add up to the work
+the bodies do against the contact force, ``-F . v_rel dt``): ``friction_work`` (above),
+``dashpot_work`` (the normal force beyond the spring's ``kn A d``, times the approach: ``c v_n^2 dt``,
+or ``kn A d v_n dt`` when the force is cut at zero; never negative) and ``spring_work`` (work done on
+the normal and tangential springs, the friction share taken out; negative while they unload). The
+springs' energy is booked as work, not as ``kn A d^2 / 2``: the area depends on the pose, so that is
+not the energy the law stores (for a vertex on a wall ``A ~ d^2`` and it is twice the work put in).
 """
 
 import warp as wp
@@ -23,6 +31,8 @@ class ContactLoad:
     force: wp.vec3
     tangential: wp.vec3
     friction_work: float
+    dashpot_work: float
+    spring_work: float
 
 
 @wp.func
@@ -81,5 +91,8 @@ def contact_law(
     out.force = f_n * normal + f_t
     out.tangential = s
     out.friction_work = work
+    f_spring = k_n * depth
+    out.dashpot_work = (f_spring - f_n) * v_n * dt
+    out.spring_work = -(f_spring * v_n + wp.dot(f_t, v_t)) * dt - work
     return out
 

@@ -11,7 +11,17 @@ which is biased the same way every step and would make a spinning grain gain mom
 angular momentum of a free assembly is conserved to round-off.
 
 Optional Cundall local damping: each force and torque component is reduced by
-``alpha |F_k| sign(v_k)``.
+``alpha |F_k| sign(v_k - v_ref,k)``, where ``v_ref`` is the plate rig's homogeneous compression
+field (zero without a rig). Its work on the mid-step velocities ``(v + v') / 2`` and ``(w + w') / 2``
+is exactly the kinetic energy it changes in the symplectic-Euler translation (``m (v'^2 - v^2) / 2
+= F . (v + v') dt / 2``), and is booked in two float64 parts (J) per block: the dissipation
+``block_energy_damping += -(F_d . ((v + v') / 2 - v_ref) + T_d . (w + w') / 2) dt`` (>= 0 but for a
+step in which a velocity crosses its reference) and the work the damping force does along the
+reference field, ``block_work_damping_reference += F_d . v_ref dt`` (any sign: the damping acts on
+the motion relative to the field, so the force that holds a block to the field moves with it; zero
+without a rig). One bin per block: the thread owns it, so the booking costs a float64 load and store
+and no atomic (a single global float64 atomic would serialize every block of a GPU step on one
+address).
 """
 
 import warp as wp
@@ -86,21 +96,26 @@ def integrate_blocks_kernel(
     block_velocity_out: wp.array(dtype=wp.vec3),
     block_angular_velocity_out: wp.array(dtype=wp.vec3),
     block_angular_momentum_out: wp.array(dtype=wp.vec3),
+    block_energy_damping: wp.array(dtype=wp.float64),
+    block_work_damping_reference: wp.array(dtype=wp.float64),
 ):
     i = wp.tid()
     v = block_velocity_in[i]
     w = world_inverse_inertia_times(block_orientation_in[i], block_inv_inertia[i], block_angular_momentum_in[i])
     q = block_orientation_in[i]
-    f = block_force[i] + block_mass[i] * gravity[0]
-    t = block_torque[i]
+    f_raw = block_force[i] + block_mass[i] * gravity[0]
+    t_raw = block_torque[i]
+    f = f_raw
+    t = t_raw
+    v_ref = wp.vec3(0.0, 0.0, 0.0)
     if local_damping > 0.0:
         # damp the fluctuation about the rig's homogeneous compression, not the compression itself:
         # damping the absolute velocity of a bed squeezed at a steady rate would hold it up (a
         # phantom support, plate load > base + side walls + weight) by alpha * sum |f_axis|
         x = block_rest_position[i] + block_displacement_in[i]
         v_ref = rig_reference_velocity(x, plate, base, wall_position, wall_normal, wall_velocity)
-        f = damp_local(f, v - v_ref, local_damping)
-        t = damp_local(t, w, local_damping)
+        f = damp_local(f_raw, v - v_ref, local_damping)
+        t = damp_local(t_raw, w, local_damping)
 
     v_new = v + f * (block_inv_mass[i] * dt)
     block_velocity_out[i] = v_new
@@ -114,8 +129,15 @@ def integrate_blocks_kernel(
     if speed > 0.0:
         q_new = wp.normalize(wp.quat_from_axis_angle(w_star / speed, speed * dt) * q)
     block_orientation_out[i] = q_new
-    block_angular_velocity_out[i] = world_inverse_inertia_times(q_new, inv_inertia, momentum)
+    w_new = world_inverse_inertia_times(q_new, inv_inertia, momentum)
+    block_angular_velocity_out[i] = w_new
     block_angular_momentum_out[i] = momentum
+    if local_damping > 0.0:
+        f_d = f - f_raw
+        loss = -(wp.dot(f_d, 0.5 * (v + v_new) - v_ref) + wp.dot(t - t_raw, 0.5 * (w + w_new))) * dt
+        block_energy_damping[i] = block_energy_damping[i] + wp.float64(loss)
+        if plate >= 0 and base >= 0:
+            block_work_damping_reference[i] = block_work_damping_reference[i] + wp.float64(wp.dot(f_d, v_ref) * dt)
 
 
 def launch_integrate(model, state_in, state_out, control, dt):
@@ -151,6 +173,8 @@ def launch_integrate(model, state_in, state_out, control, dt):
             state_out.block_velocity,
             state_out.block_angular_velocity,
             state_out.block_angular_momentum,
+            state_out.block_energy_damping,
+            state_out.block_work_damping_reference,
         ],
         device=model.device,
     )

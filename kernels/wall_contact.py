@@ -10,6 +10,14 @@ force from :func:`granwarp.kernels.contact_force.contact_law`. The tangential hi
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
 measuring circle.
+
+Energy (float64 J, see :mod:`granwarp.kernels.contact_force`): the dashpot work of the step goes to
+the block's own bin of ``block_energy_dashpot`` (the thread owns the block: no atomic); the spring
+work accumulates per (block, wall) pair in ``wall_contact_work`` (the energy that contact holds) and,
+when the pair opens, what is left there (the contact law is not conservative) moves to the block's
+bin of ``block_energy_contact_loss``. The law works on the velocity relative to the wall, so the
+spring of a moving wall (the plate) holds what the wall's work (``wall_work``, booked by
+:func:`launch_advance_walls`) put into it.
 """
 
 import warp as wp
@@ -63,13 +71,17 @@ def wall_contact_kernel(
     wall_position: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_tangential_in: wp.array(dtype=wp.vec3),
+    wall_contact_work_in: wp.array(dtype=wp.float64),
     # outputs
     wall_tangential_out: wp.array(dtype=wp.vec3),
+    wall_contact_work_out: wp.array(dtype=wp.float64),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     wall_force: wp.array(dtype=wp.vec3),
     measure_force: wp.array(dtype=float),
     energy_friction: wp.array(dtype=wp.float64),
+    block_energy_dashpot: wp.array(dtype=wp.float64),
+    block_energy_contact_loss: wp.array(dtype=wp.float64),
 ):
     i = wp.tid()
     x = block_rest_position[i] + block_displacement[i]
@@ -78,17 +90,23 @@ def wall_contact_kernel(
     v = block_velocity[i]
     w = block_angular_velocity[i]
     mass = 1.0 / block_inv_mass[i]
+    dashpot = float(0.0)
+    left = wp.float64(0.0)
     for k in range(wall_count):
         slot = i * wall_count + k
         n = wall_normal[k]
         p = wp.vec3(wall_position[k])
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            left += wall_contact_work_in[slot]
+            wall_contact_work_out[slot] = wp.float64(0.0)
             continue
         v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            left += wall_contact_work_in[slot]
+            wall_contact_work_out[slot] = wp.float64(0.0)
             continue
         arm = cp.point - x
         v_rel = v + wp.cross(w, arm) - wall_velocity[k]
@@ -111,12 +129,18 @@ def wall_contact_kernel(
         wp.atomic_add(wall_force, k, -load.force)
         if load.friction_work > 0.0:
             wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+        dashpot += load.dashpot_work
+        wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
         for m in range(measure_count):
             if measure_wall[m] == k:
                 offset = cp.point - measure_center[m]
                 offset = offset - wp.dot(offset, n) * n
                 if wp.length(offset) <= measure_radius[m]:
                     wp.atomic_add(measure_force, m, wp.dot(load.force, n))
+    if dashpot != 0.0:
+        block_energy_dashpot[i] = block_energy_dashpot[i] + wp.float64(dashpot)
+    if left != wp.float64(0.0):
+        block_energy_contact_loss[i] = block_energy_contact_loss[i] + left
 
 
 def launch_wall_contact(model, state_in, state_out, control, dt):
@@ -149,14 +173,18 @@ def launch_wall_contact(model, state_in, state_out, control, dt):
             state_in.wall_position,
             control.wall_velocity,
             state_in.wall_tangential,
+            state_in.wall_contact_work,
         ],
         outputs=[
             state_out.wall_tangential,
+            state_out.wall_contact_work,
             state_in.block_force,
             state_in.block_torque,
             state_in.wall_force,
             state_in.measure_force,
             state_out.energy_friction,
+            state_out.block_energy_dashpot,
+            state_out.block_energy_contact_loss,
         ],
         device=model.device,
     )
@@ -166,21 +194,27 @@ def launch_wall_contact(model, state_in, state_out, control, dt):
 def advance_walls_kernel(
     wall_position_in: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
+    wall_force: wp.array(dtype=wp.vec3),
     dt: float,
     wall_position_out: wp.array(dtype=wp.vec3d),
+    wall_work: wp.array(dtype=wp.float64),
 ):
     k = wp.tid()
-    wall_position_out[k] = wall_position_in[k] + wp.vec3d(wall_velocity[k]) * wp.float64(dt)
+    v = wall_velocity[k]
+    wall_position_out[k] = wall_position_in[k] + wp.vec3d(v) * wp.float64(dt)
+    # work of the wall on the blocks: their force on it is wall_force, the wall moves v dt
+    wall_work[k] = wall_work[k] - wp.float64(wp.dot(wall_force[k], v) * dt)
 
 
 def launch_advance_walls(model, state_in, state_out, control, dt):
-    """Move every wall by its prescribed velocity (displacement control)."""
+    """Move every wall by its prescribed velocity (displacement control) and book its work on the
+    blocks in this step (``state_out.wall_work``, J)."""
     if model.wall_count == 0:
         return
     wp.launch(
         advance_walls_kernel,
         dim=model.wall_count,
-        inputs=[state_in.wall_position, control.wall_velocity, float(dt)],
-        outputs=[state_out.wall_position],
+        inputs=[state_in.wall_position, control.wall_velocity, state_in.wall_force, float(dt)],
+        outputs=[state_out.wall_position, state_out.wall_work],
         device=model.device,
     )
