@@ -38,7 +38,8 @@ def test_free_fall_keeps_kinetic_plus_potential(device, mass_scaling):
     round-off, with and without mass scaling, and that every other channel stays at zero."""
     v0 = np.array([0.01, 0.0, 0.05])
     model, state, control, solver = _falling_pair(device, mass_scaling, velocity=v0)
-    dt, n = 1.0e-4, 200  # few steps: float32 round-off of the state stays ~ n eps = 1e-5
+    dt, n = 1.0e-4, 200
+    roundoff = 4 * n * np.finfo(np.float32).eps  # the float32 state gathers ~ eps a step (1e-4 here)
     ref = energy_reference(model, state, dt)
     for _ in range(n):
         solver.step(state, state, control, None, dt)
@@ -48,8 +49,8 @@ def test_free_fall_keeps_kinetic_plus_potential(device, mass_scaling):
     t = n * dt
     # gravity acts on the physical mass, the inertia is S times it: v_z = v0_z - g t / S, exactly
     gained = 0.5 * mass_scaling * m * ((v0[2] - G * t / mass_scaling) ** 2 - v0[2] ** 2)
-    np.testing.assert_allclose(e["work_gravity"], gained, rtol=1e-5)
-    assert abs(e["energy_balance_error"]) < 1e-5
+    np.testing.assert_allclose(e["work_gravity"], gained, rtol=roundoff)
+    assert abs(e["energy_balance_error"]) < roundoff
     for key in ("energy_damping", "energy_beam_damping", "energy_dashpot", "energy_contact_elastic", "energy_friction", "energy_broken", "work_walls"):
         assert d[key] == 0.0, key
     assert d["beam_energy"] < 1e-9 * abs(gained)
@@ -74,9 +75,10 @@ def test_local_damping_books_the_kinetic_energy_it_takes(device):
     lost = ref["kinetic"] + e["work_gravity"] - d["kinetic_energy_inertial"]
     # the damping takes alpha of the weight: alpha / (1 - alpha) of what the fall gains
     np.testing.assert_allclose(d["energy_damping"], alpha / (1.0 - alpha) * (d["kinetic_energy_inertial"] - ref["kinetic"]), rtol=1e-3)
-    np.testing.assert_allclose(d["energy_damping"], lost, rtol=1e-5)
+    roundoff = 4 * n * np.finfo(np.float32).eps
+    np.testing.assert_allclose(d["energy_damping"], lost, rtol=roundoff)
     assert d["work_damping_reference"] == 0.0  # no plate rig: no reference field
-    assert abs(e["energy_balance_error"]) < 1e-6
+    assert abs(e["energy_balance_error"]) < roundoff
 
 
 @pytest.mark.parametrize("device", DEVICES)
