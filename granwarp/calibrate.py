@@ -446,9 +446,13 @@ class CrushResult:
     at the peak), ``strength`` (Pa, Hiramatsu-Oka of the peak), the sampled ``displacement`` and
     ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
     and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
-    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J):
-    plate work, kinetic, beam elastic, broken, friction. ``floor_force`` (N) is the floor's load at
-    the same samples (equal to the plate's in quasi-static loading)."""
+    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J) of the
+    budget (:func:`granwarp.simulation.energy_budget`): ``plate_work`` (both platens' work, booked on
+    the device), ``kinetic`` (inertial), ``beam_elastic``, ``contact_elastic``, ``broken``,
+    ``friction``, ``damping`` (local), ``beam_damping``, ``dashpot``, ``contact_nonconservative``,
+    ``damping_reference`` and ``gravity`` (works), and the relative ``balance_error``.
+    ``floor_force`` (N) is the floor's load at the same samples (equal to the plate's in
+    quasi-static loading)."""
 
     peak_force: float
     peak_displacement: float
@@ -514,6 +518,35 @@ def crush_config(material: dict, diameter: float, mesh_size: float, seed: int = 
     return cfg, rig
 
 
+#: diagnostics keys of a crushing's energy samples and the names :class:`CrushResult` gives them
+_ENERGY_KEYS = (
+    "work_walls",
+    "kinetic_energy_inertial",
+    "beam_energy",
+    "energy_contact_elastic",
+    "energy_broken",
+    "energy_friction",
+    "energy_damping",
+    "energy_beam_damping",
+    "energy_dashpot",
+    "energy_contact_nonconservative",
+    "work_damping_reference",
+)
+_ENERGY_NAMES = (
+    "plate_work",
+    "kinetic",
+    "beam_elastic",
+    "contact_elastic",
+    "broken",
+    "friction",
+    "damping",
+    "beam_damping",
+    "dashpot",
+    "contact_nonconservative",
+    "damping_reference",
+)
+
+
 def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, **rig) -> CrushResult:
     """Crush one sphere between the floor and a plate closing at ``plate_speed`` (m/s: each moves
     at half of it, symmetrically, so the grain's rigid-body mode is not driven).
@@ -529,7 +562,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
 
     import warp as wp
 
-    from .simulation import Simulation, diagnostics
+    from .simulation import Simulation, diagnostics, energy_budget
 
     cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
     sim = Simulation(cfg, device=device)
@@ -545,7 +578,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     chunk = max(1, round(1.0e-3 / rig["samples_per_mm"] / (speed * sim.dt)))
     max_travel = rig["max_travel_fraction"] * diameter
     disp, force, floor, energy_rows = [], [], [], []
-    peak, stopped, work = 0.0, "travel", 0.0
+    peak, stopped = 0.0, "travel"
     t0 = time.perf_counter()
     last_print = t0
     while True:
@@ -554,13 +587,11 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
         f = float(wf[1][2])  # the grain pushes the plate up (+z)
         floor.append(-float(wf[0][2]))
         travel = speed * sim.time
-        # work of both platens, each moving half the closing travel
-        mean_load = 0.5 * (f + floor[-1])
-        work += 0.5 * (mean_load + (0.5 * (force[-1] + floor[-2]) if force else 0.0)) * (travel - (disp[-1] if disp else 0.0))
         disp.append(travel)
         force.append(f)
-        d = diagnostics(model, sim.state)
-        energy_rows.append((work, d["kinetic_energy"], d["beam_energy"], d["energy_broken"], d["energy_friction"]))
+        d = diagnostics(model, sim.state, sim.contacts)
+        b = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)
+        energy_rows.append([d[k] for k in _ENERGY_KEYS] + [b["work_gravity"], b["energy_balance_error"]])
         peak = max(peak, f)
         if d["broken_beams"] > 0 and f < rig["stop_fraction"] * peak:
             stopped = "drop"
@@ -576,7 +607,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     k = int(np.argmax(force))
     intact = sim.state.beam_intact.numpy()
     e = np.asarray(energy_rows)
-    names = ("plate_work", "kinetic", "beam_elastic", "broken", "friction")
+    names = _ENERGY_NAMES + ("gravity", "balance_error")
     return CrushResult(
         peak_force=float(force[k]),
         peak_displacement=float(disp[k]),

@@ -76,20 +76,19 @@ def plot(out, plt, images):
         e = {k: np.asarray(v) for k, v in c["energy"].items()}
         x = np.asarray(c["travel"]) * 1e3
         fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(x, e["plate_work"], "k", label="plate work")
-        stored = e["kinetic"] + e["beam_elastic"] + e["broken"] + e["friction"]
-        ax.plot(x, e["beam_elastic"], label="beam elastic")
-        ax.plot(x, e["broken"], label="broken beams")
-        ax.plot(x, e["friction"], label="friction")
-        ax.plot(x, e["kinetic"], label="kinetic")
-        ax.plot(x, e["plate_work"] - stored, "--", label="rest: damping + contact elastic")
+        parts = [("kinetic", "kinetic"), ("beam_elastic", "beam elastic"), ("contact_elastic", "contact springs"),
+                 ("broken", "broken beams"), ("damping", "local damping"), ("beam_damping", "beam dashpots"),
+                 ("dashpot", "contact dashpots"), ("friction", "friction")]
+        ax.stackplot(x, *[e[k] for k, _ in parts], labels=[label for _, label in parts], alpha=0.85)
+        entered = e["plate_work"] + e["gravity"] + e["damping_reference"]
+        ax.plot(x, entered, "k", label="platens' work (+ damping along the rig field)")
+        ax.plot(x, -e["contact_nonconservative"], "k:", label="energy the contact law made")
         ax.set_xlabel("plate travel (mm)")
         ax.set_ylabel("energy (J)")
-        ax.set_title("Energy budget of the calibrated crush (4 cm, 1 cm tets)")
-        ax.legend(fontsize=8)
+        ax.set_title(f"Energy budget of the calibrated crush (4 cm, 1 cm tets); balance {e['balance_error'][-1]:+.2%}", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left")
         fig.tight_layout()
         fig.savefig(images / "crush_energy.png", dpi=100)
-
 
 if __name__ == "__main__":
     main(sys.argv[1:] or ["base", "fast", "strong", "fine", "large", "slow"])
