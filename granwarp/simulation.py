@@ -29,6 +29,7 @@ from . import __version__
 from . import config as config_mod
 from .builder import Material, ModelBuilder, initial_block_velocities
 from .errors import ConfigError
+from .fpu import flush_subnormals
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .output import HistoryWriter, write_frame, write_json, write_pvd
 from .output import atomic_write_text, have_matplotlib
@@ -470,6 +471,8 @@ class Simulation:
             ) from None
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.quiet = quiet
+        if wp.get_device(self.device).is_cpu:
+            flush_subnormals()  # subnormal operands slow the CPU kernels ~10x (granwarp/fpu.py)
         self.model = build_model(cfg, self.device)
         self.dt = choose_dt(cfg, self.model)
         self.solver = Solver(self.model)

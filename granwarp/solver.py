@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from .fpu import flush_subnormals
 from .kernels.beam import launch_beam_forces
 from .kernels.integrate import launch_integrate
 from .kernels.plate import launch_plate_monitor
@@ -20,6 +21,8 @@ class Solver:
 
     def __init__(self, model):
         self.model = model
+        if wp.get_device(model.device).is_cpu:
+            flush_subnormals()  # subnormal operands slow the CPU kernels ~10x (granwarp/fpu.py)
 
     def step(self, state_in, state_out, control, contacts, dt: float):
         """Advance ``state_in`` by ``dt`` seconds into ``state_out`` (may be the same object).
