@@ -215,7 +215,7 @@ def build_model(cfg: dict, device: str):
     if box is not None:
         lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
         # a deposit leaves grains pressed up to 1e-3 of their diameter into the walls (its spring)
-        tol = 2e-3 * float(np.max(layout["diameters"]))
+        tol = 5e-3 * float(np.max(layout["diameters"]))  # deep beds press the bottom grains further (700 grains: 2.3e-3 d)
         outside = np.any(points < lo - tol, axis=1) | np.any(points[:, :2] > hi[:2] + tol, axis=1)
         if outside.any():
             p = points[np.argmax(outside)]
