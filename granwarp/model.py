@@ -22,7 +22,8 @@ class Model:
       - ``block_inertia`` / ``block_inv_inertia`` (N,) mat33, kg m^2: full body-frame inertia tensor
         about the centroid (with mass scaling) and its inverse.
       - ``block_radius`` (N,) m: largest centroid-vertex distance.
-      - ``block_grain`` (N,) int32: the grain each block was meshed from.
+      - ``block_grain`` (N,) int32: the grain each block was meshed from; ``block_grain_root``
+        (N,) int32: the smallest block index of that grain (the fragment label of an unbroken grain).
     Beams (one per pair of face-sharing tets of one grain):
       - ``beam_blocks`` (B,) vec2i, ``beam_rest_chord`` (B,) vec3 m (x0_j - x0_i, from float64),
         ``beam_rest_frame`` (B,) mat33 (rows: axis e1, e2, e3), ``beam_rest_length`` (B,) m,
@@ -32,7 +33,7 @@ class Model:
         ``beam_shear_strength`` (Pa).
     Walls: ``wall_normal`` (W,) unit vec3 into the domain, ``wall_friction`` (W,).
     Contact: ``contact_normal_stiffness`` kn (Pa/m), ``contact_shear_stiffness`` ks (Pa/m),
-    ``contact_damping_ratio`` (from the restitution), ``contact_friction`` (block-block).
+    ``contact_damping_ratio`` (from the restitution, :func:`granwarp.builder.restitution_damping_ratio`), ``contact_friction`` (block-block).
     Measuring points: ``measure_wall`` (P,) int32, ``measure_center`` (P,) vec3, ``measure_radius`` (P,).
     """
 
@@ -75,6 +76,8 @@ class State:
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
+      - ``wall_spring_energy`` (N W,) J: elastic energy stored in the normal spring of each block-wall
+        pair (the spring's work since the pair touched; sizes the contact dashpot).
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation.
       - ``step_counter`` (1,) int32: steps taken (counted on the device).
@@ -100,6 +103,7 @@ class State:
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
         self.wall_tangential = wp.zeros(n * model.wall_count, dtype=wp.vec3, device=device)
+        self.wall_spring_energy = wp.zeros(n * model.wall_count, dtype=float, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
         self.energy_broken = wp.zeros(1, dtype=wp.float64, device=device)
         self.energy_friction = wp.zeros(1, dtype=wp.float64, device=device)
@@ -121,6 +125,7 @@ class State:
         "wall_position",
         "wall_force",
         "wall_tangential",
+        "wall_spring_energy",
         "measure_force",
         "energy_broken",
         "energy_friction",

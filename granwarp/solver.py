@@ -1,6 +1,6 @@
 """The explicit solver: one call of :meth:`Solver.step` advances a State by ``dt``.
 
-The step launches, in order: load reset, beams, block-wall contact, block-block contact (when a
+The step launches, in order: load reset, fragment rigid-body motion (for the contact dashpot), beams, block-wall contact, block-block contact (when a
 :class:`granwarp.Contacts` is given), integration, plate monitor (load, peak, work, stop trigger), wall motion. It allocates nothing and reads
 nothing back to the host, so a sequence of steps can be captured as a CUDA graph.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 import warp as wp
 
 from .kernels.beam import launch_beam_forces
+from .kernels.fragment_motion import FragmentMotion
 from .kernels.integrate import launch_integrate
 from .kernels.plate import launch_plate_monitor
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
@@ -20,6 +21,8 @@ class Solver:
 
     def __init__(self, model):
         self.model = model
+        #: rigid-body motion of every fragment, recomputed at the start of each step
+        self.fragments = FragmentMotion(model)
 
     def step(self, state_in, state_out, control, contacts, dt: float):
         """Advance ``state_in`` by ``dt`` seconds into ``state_out`` (may be the same object).
@@ -35,10 +38,13 @@ class Solver:
         state_in.block_torque.zero_()
         state_in.wall_force.zero_()
         state_in.measure_force.zero_()
+        # fragments: the broad phase's labels (relabelled at each rebuild), else the grains
+        label = contacts.broad.block_fragment if contacts is not None else model.block_grain_root
+        self.fragments.update(model, state_in, label)
         launch_beam_forces(model, state_in, state_out)
-        launch_wall_contact(model, state_in, state_out, control, dt)
+        launch_wall_contact(model, state_in, state_out, control, dt, self.fragments)
         if contacts is not None:
-            contacts.collide_and_apply(model, state_in, state_out, dt)
+            contacts.collide_and_apply(model, state_in, state_out, dt, self.fragments)
         launch_integrate(model, state_in, state_out, control, dt)
         launch_plate_monitor(model, state_in, state_out, control, dt)
         launch_advance_walls(model, state_in, state_out, control, dt)

@@ -22,7 +22,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .contact_force import contact_law
+from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_tet_common_plane
 from .wall_contact import block_vertices
 
@@ -74,15 +74,20 @@ def contact_filter_kernel(
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
+    block_fragment: wp.array(dtype=wp.int32),
     # outputs
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
+    spring_energy: wp.array(dtype=float),
+    frag_contact_energy: wp.array(dtype=float),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
 ):
     """Pass 1: cheap separation tests (bounding spheres, then the 8 face planes) on every candidate
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
-    the expensive pass dense, so no GPU warp waits on one thread's 44-axis search."""
+    the expensive pass dense, so no GPU warp waits on one thread's 44-axis search. Also sums the
+    stored spring energy of each fragment's contacts with other fragments into
+    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller)."""
     s = wp.tid()
     if s >= candidate_start[block_count]:
         return
@@ -101,7 +106,15 @@ def contact_filter_kernel(
     if separated:
         history_out[s] = wp.vec3(0.0)
         offset[s] = 0.0
+        spring_energy[s] = 0.0
         return
+    energy = spring_energy[s]
+    if energy > 0.0:
+        f_i = block_fragment[i]
+        f_j = block_fragment[j]
+        if f_i != f_j:
+            wp.atomic_add(frag_contact_energy, f_i, energy)
+            wp.atomic_add(frag_contact_energy, f_j, energy)
     slot = wp.atomic_add(active_count, 0, 1)
     active_slot[slot] = s
 
@@ -128,9 +141,18 @@ def block_contact_kernel(
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_velocity: wp.array(dtype=wp.vec3),
     history_in: wp.array(dtype=wp.vec3),
+    # fragments (FragmentMotion of this step)
+    block_fragment: wp.array(dtype=wp.int32),
+    frag_mass: wp.array(dtype=float),
+    frag_center: wp.array(dtype=wp.vec3),
+    frag_velocity: wp.array(dtype=wp.vec3),
+    frag_angular_velocity: wp.array(dtype=wp.vec3),
+    frag_inv_inertia: wp.array(dtype=wp.mat33),
+    frag_contact_energy: wp.array(dtype=float),
     # outputs
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
+    spring_energy: wp.array(dtype=float),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
@@ -158,14 +180,36 @@ def block_contact_kernel(
     depth = cp.depth - base
     if depth <= 0.0 or cp.area <= 0.0:
         history_out[s] = wp.vec3(0.0)
+        spring_energy[s] = 0.0
         return
     arm_i = cp.point - x_i
     arm_j = cp.point - x_j
     v_rel = (block_velocity[j] + wp.cross(block_angular_velocity[j], arm_j)) - (
         block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
     )
-    inv_i = block_inv_mass[i]
-    inv_j = block_inv_mass[j]
+    spring = normal_stiffness * cp.area * depth
+    energy = spring_energy[s]
+    f_i = block_fragment[i]
+    f_j = block_fragment[j]
+    c = float(0.0)
+    v_damp = float(0.0)
+    if f_i != f_j:
+        # two fragments: dashpot on their rigid-body relative velocity at the contact point
+        v_damp = wp.dot(
+            rigid_velocity(f_j, cp.point, frag_center, frag_velocity, frag_angular_velocity)
+            - rigid_velocity(f_i, cp.point, frag_center, frag_velocity, frag_angular_velocity),
+            cp.normal,
+        )
+        inv_m = inverse_point_mass(f_i, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
+            f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
+        )
+        # the pair's stored energy: the smaller of the two fragments' sums over their contacts
+        energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]))
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m)
+    else:
+        # the two faces of a crack inside one fragment: the blocks are the bodies
+        v_damp = wp.dot(v_rel, cp.normal)
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j])
     load = contact_law(
         cp.normal,
         depth,
@@ -174,12 +218,14 @@ def block_contact_kernel(
         history_in[s],
         normal_stiffness,
         shear_stiffness,
-        damping_ratio,
-        1.0 / (inv_i + inv_j),
+        c,
+        v_damp,
         friction,
         dt,
     )
     history_out[s] = load.tangential
+    # work of the normal spring on the pair over the step (first order): its stored energy
+    spring_energy[s] = wp.max(spring_energy[s] - spring * wp.dot(v_rel, cp.normal) * dt, 0.0)
     wp.atomic_add(block_force, j, load.force)
     wp.atomic_add(block_force, i, -load.force)
     wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
@@ -196,19 +242,23 @@ def remap_history_kernel(
     old_start: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=wp.vec3),
     old_offset: wp.array(dtype=float),
+    old_energy: wp.array(dtype=float),
     new_block: wp.array(dtype=wp.int32),
     new_owner: wp.array(dtype=wp.int32),
     new_start: wp.array(dtype=wp.int32),
     block_count: int,
     new_history: wp.array(dtype=wp.vec3),
     new_offset: wp.array(dtype=float),
+    new_energy: wp.array(dtype=float),
 ):
-    """Carry each pair's tangential history and overlap offset from the old candidate list to the new
-    one (match by key ``(i, j)`` within block ``i``'s old range); a pair that was not listed before gets
-    offset -1 (set on first contact). Slots past the new total get zero history and offset -1."""
+    """Carry each pair's tangential history, overlap offset and spring energy from the old candidate
+    list to the new one (match by key ``(i, j)`` within block ``i``'s old range); a pair that was not
+    listed before gets offset -1 (set on first contact). Slots past the new total get zero history
+    and energy and offset -1."""
     s = wp.tid()
     h = wp.vec3(0.0)
     o = float(-1.0)
+    u = float(0.0)
     if s < new_start[block_count]:
         i = new_owner[s]
         j = new_block[s]
@@ -216,15 +266,19 @@ def remap_history_kernel(
             if old_block[m] == j:
                 h = old_history[m]
                 o = old_offset[m]
+                u = old_energy[m]
     new_history[s] = h
     new_offset[s] = o
+    new_energy[s] = u
 
 
-def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count):
+def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count, fragments, spring_energy):
     """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
     over the capacity (slots past ``candidate_start[N]`` exit at once), then the common-plane pass over
     the slots that may touch (``active_slot`` (capacity,) int32 and ``active_count`` (1,) int32 are
-    scratch, preallocated by the caller). No host value that changes between builds is baked in, so
+    scratch, preallocated by the caller; ``fragments`` the
+    :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``; ``spring_energy``
+    (capacity,) the stored normal spring energy of each slot, J, updated in place). No host value that changes between builds is baked in, so
     the launches are capturable until the capacity grows."""
     n = broad.capacity if model.block_count else 0
     if n == 0:
@@ -243,8 +297,9 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             model.block_count,
             state_in.block_displacement,
             state_in.block_orientation,
+            fragments.label,
         ],
-        outputs=[history_out, offset, active_slot, active_count],
+        outputs=[history_out, offset, spring_energy, fragments.contact_energy, active_slot, active_count],
         device=model.device,
     )
     wp.launch(
@@ -268,22 +323,30 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             state_in.block_velocity,
             state_in.block_angular_velocity,
             history_in,
+            fragments.label,
+            fragments.mass,
+            fragments.center,
+            fragments.velocity,
+            fragments.angular_velocity,
+            fragments.inv_inertia,
+            fragments.contact_energy,
         ],
-        outputs=[history_out, offset, state_in.block_force, state_in.block_torque, stats, energy_friction],
+        outputs=[history_out, offset, spring_energy, state_in.block_force, state_in.block_torque, stats, energy_friction],
         device=model.device,
     )
 
 
-def launch_remap_history(model, old_block, old_start, old_history, old_offset, broad, new_history, new_offset):
-    """Fill ``new_history`` and ``new_offset`` (capacity,) from the previous candidate list
-    (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` / ``old_offset`` its slots)."""
+def launch_remap_history(model, old_block, old_start, old_history, old_offset, old_energy, broad, new_history, new_offset, new_energy):
+    """Fill ``new_history``, ``new_offset`` and ``new_energy`` (capacity,) from the previous candidate
+    list (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` / ``old_offset`` /
+    ``old_energy`` its slots)."""
     n = broad.capacity if model.block_count else 0
     if n == 0:
         return
     wp.launch(
         remap_history_kernel,
         dim=n,
-        inputs=[old_block, old_start, old_history, old_offset, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
-        outputs=[new_history, new_offset],
+        inputs=[old_block, old_start, old_history, old_offset, old_energy, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
+        outputs=[new_history, new_offset, new_energy],
         device=model.device,
     )

@@ -1,13 +1,41 @@
-"""Contact law shared by block-wall and block-block contacts.
+"""Contact law shared by block-block and block-wall contacts.
 
-Normal: ``Fn = max(0, kn A d - c v_n)`` with the penalty ``kn`` per unit area (Pa/m), the contact
-area ``A`` (m^2) and overlap ``d`` (m); the viscous coefficient ``c = 2 zeta sqrt(kn A m_eff)`` comes
-from the restitution coefficient ``e`` through ``zeta = -ln e / sqrt(pi^2 + ln^2 e)``.
+Normal: ``Fn = max(0, F_s + c (-v_d))``, the spring ``F_s = kn A d`` with the penalty ``kn`` per unit
+area (Pa/m), the contact area ``A`` (m^2) and overlap ``d`` (m), and a dashpot ``c`` (N s/m) that acts
+on ``v_d`` (m/s), the normal relative velocity of the two *fragments'* rigid-body motions at the
+contact point (the wall's velocity for a wall), not on the touching blocks' own velocities. The
+callers size it with :func:`energy_dashpot`:
+
+    c = chi F_s / v_ref,   v_ref = sqrt(v_d^2 + 2 U / M_eff),
+
+``U`` (J) the elastic energy stored in the normal springs of all the contacts between the two
+fragments (the fragment and the wall), each spring's own work since it touched, and ``M_eff`` (kg)
+the fragment pair's rigid-body effective mass at the contact point. The dashpot force
+``chi F_s |v_d| / v_ref`` is the spring force times ``chi`` times the square root of the kinetic share
+of the contact's normal energy. For a body on any elastic spring ``F_s(d)`` (one block face, a
+faceted grain whose contact area grows with the overlap, several blocks at once) the rebound then
+depends on ``chi`` alone (:func:`granwarp.builder.energy_dashpot_restitution`); ``chi`` comes from
+the input restitution by inverting that (:func:`granwarp.builder.restitution_damping_factor`).
+
+Why the fragment's velocity and mass: a grain lands on one or a few blocks of 1/100 - 1/1000 of its
+mass. A dashpot sized on the block (the previous law, ``2 zeta sqrt(kn A m_block)``) damps the
+grain's rebound little (a 4 cm sphere rebounded at 0.80 - 0.97 for inputs 0.2 - 1.0); one sized on
+the grain but acting on the block's own velocity has ``c dt / m_block = 2 zeta omega dt sqrt(M / m)``
+up to about 5, explicitly unstable, and an implicit one on the block (``c / (1 + c dt / m_block)``)
+damps the grain ``1 + c dt / m_block`` times too little, dependent on dt. The fragment's rigid
+velocity moves by only ``c dt / M_eff`` per step: stable at any ``chi``.
+
+Why the energy and not the stiffness: a linear dashpot ``2 zeta sqrt(K M)`` gives its restitution
+only on a linear spring; on the stiffening vertex contact of a faceted grain it rebounded at 0.29 for
+an input of 0.2. With ``v_ref`` the law is a Hunt-Crossley dashpot normalised by the contact's current
+energy instead of the impact speed: no per-contact impact speed to remember, and in a persistent,
+slowly loaded contact (``v_d^2 << 2 U / M``) it is a linear dashpot of damping ratio ``chi / 2``
+(for a linear spring), not a force proportional to the spring's.
 
 Tangential: an incremental spring ``s += v_t dt`` (the history, m) kept per contact, first rotated
 into the current contact plane (length kept), ``Ft = -ks A s``, capped by Coulomb ``|Ft| <= mu Fn``
 (on sliding the spring is shortened to the cap, and the work of the slip is booked as friction
-dissipation).
+dissipation). ``v_t`` is the blocks' own relative velocity.
 """
 
 import warp as wp
@@ -17,12 +45,15 @@ wp.set_module_options({"enable_backward": False})
 
 @wp.struct
 class ContactLoad:
-    """Force on body ``b`` (the one the normal points to), the new tangential history and the
-    energy dissipated by friction in this step (J)."""
+    """Force on body ``b`` (the one the normal points to), the new tangential history, the
+    energy dissipated by friction in this step (J) and the dashpot's normal impulse over the step
+    (N s, along the normal, after the no-tension clamp: ``(Fn - kn A d) dt``; the work it took from
+    the blocks' motion is ``-damping_impulse * v_n`` with ``v_n`` their normal relative velocity)."""
 
     force: wp.vec3
     tangential: wp.vec3
     friction_work: float
+    damping_impulse: float
 
 
 @wp.func
@@ -37,6 +68,48 @@ def rotate_history(s: wp.vec3, n: wp.vec3):
 
 
 @wp.func
+def rigid_velocity(
+    f: int,
+    point: wp.vec3,
+    center: wp.array(dtype=wp.vec3),
+    velocity: wp.array(dtype=wp.vec3),
+    angular_velocity: wp.array(dtype=wp.vec3),
+):
+    """Velocity (m/s) of the point ``point`` carried by fragment ``f``'s rigid-body motion."""
+    return velocity[f] + wp.cross(angular_velocity[f], point - center[f])
+
+
+@wp.func
+def inverse_point_mass(
+    f: int,
+    point: wp.vec3,
+    normal: wp.vec3,
+    mass: wp.array(dtype=float),
+    center: wp.array(dtype=wp.vec3),
+    inv_inertia: wp.array(dtype=wp.mat33),
+):
+    """``1 / M_eff`` (1/kg) of fragment ``f`` pushed along ``normal`` at ``point``:
+    ``1/M + (rho x n) . I^-1 (rho x n)`` (rigid body)."""
+    rn = wp.cross(point - center[f], normal)
+    return 1.0 / mass[f] + wp.dot(rn, inv_inertia[f] * rn)
+
+
+@wp.func
+def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy: float, inv_mass: float):
+    """Dashpot ``c`` (N s/m) of one block contact whose spring pushes with ``spring`` (N), for the
+    damping factor ``chi`` (``factor``), the rigid-body normal relative velocity ``damping_velocity``
+    (m/s), the elastic energy ``energy`` (J) of all the contacts of that fragment pair (or fragment and
+    wall) and their rigid-body inverse effective mass ``inv_mass`` (1/kg):
+    ``c = chi spring / v_ref``, ``v_ref = sqrt(v_d^2 + 2 U / M_eff)``, so the dashpot pushes with
+    ``chi spring |v_d| / v_ref``: ``chi`` times the spring force times the square root of the kinetic
+    share of the contact's normal energy."""
+    v_ref = wp.sqrt(damping_velocity * damping_velocity + 2.0 * energy * inv_mass)
+    if v_ref <= 0.0 or factor <= 0.0:
+        return float(0.0)
+    return factor * spring / v_ref
+
+
+@wp.func
 def contact_law(
     normal: wp.vec3,
     depth: float,
@@ -45,20 +118,24 @@ def contact_law(
     history: wp.vec3,
     normal_stiffness: float,
     shear_stiffness: float,
-    damping_ratio: float,
-    mass_eff: float,
+    damping: float,
+    damping_velocity: float,
     friction: float,
     dt: float,
 ):
     """Penalty contact load on the body the normal points into.
 
-    ``v_rel`` is the velocity of that body's contact point relative to the other's (m/s).
+    ``v_rel`` is the velocity of that body's contact point relative to the other's (m/s);
+    ``damping`` the dashpot ``c`` (N s/m) and ``damping_velocity`` the normal relative velocity it
+    acts on (m/s, negative while approaching: the fragments' rigid-body one).
     """
     out = ContactLoad()
     k_n = normal_stiffness * area
+    spring = k_n * depth
+    f_n = wp.max(spring - damping * damping_velocity, 0.0)
+    # what the dashpot transmits in this step (N s); the law never pulls, so it is at least -spring dt
+    damping_impulse = (f_n - spring) * dt
     v_n = wp.dot(v_rel, normal)
-    c = 2.0 * damping_ratio * wp.sqrt(k_n * mass_eff)
-    f_n = wp.max(k_n * depth - c * v_n, 0.0)
 
     v_t = v_rel - v_n * normal
     s = rotate_history(history, normal) + v_t * dt
@@ -81,5 +158,6 @@ def contact_law(
     out.force = f_n * normal + f_t
     out.tangential = s
     out.friction_work = work
+    out.damping_impulse = damping_impulse
     return out
 

@@ -5,7 +5,10 @@ the domain and a penalty stiffness ``wall_stiffness`` (Pa/m; a wall softer than 
 a floor of another material, the shear stiffness keeps the material's ks/kn ratio). The plane is the common plane of the tet-wall pair: depth, area (cross-section of the tet
 at mid-depth) and point come from :func:`granwarp.kernels.narrow_phase.tet_halfspace_contact`, the
 force from :func:`granwarp.kernels.contact_force.contact_law`. The tangential history is kept per
-(block, wall) pair and zeroed as soon as the pair separates.
+(block, wall) pair and zeroed as soon as the pair separates. The dashpot acts on the normal velocity
+of the block's fragment's rigid-body motion at the contact point relative to the wall, sized on the
+fragment's effective mass there and shared among the fragment's contacts with that wall in
+proportion to their stiffness (:class:`granwarp.kernels.fragment_motion.FragmentMotion` gives both).
 
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
@@ -16,7 +19,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .contact_force import contact_law
+from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_halfspace_contact
 
 
@@ -63,8 +66,18 @@ def wall_contact_kernel(
     wall_position: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_tangential_in: wp.array(dtype=wp.vec3),
+    wall_spring_energy_in: wp.array(dtype=float),
+    # fragments (FragmentMotion of this step)
+    block_fragment: wp.array(dtype=wp.int32),
+    frag_mass: wp.array(dtype=float),
+    frag_center: wp.array(dtype=wp.vec3),
+    frag_velocity: wp.array(dtype=wp.vec3),
+    frag_angular_velocity: wp.array(dtype=wp.vec3),
+    frag_inv_inertia: wp.array(dtype=wp.mat33),
+    frag_wall_energy: wp.array(dtype=float),
     # outputs
     wall_tangential_out: wp.array(dtype=wp.vec3),
+    wall_spring_energy_out: wp.array(dtype=float),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     wall_force: wp.array(dtype=wp.vec3),
@@ -77,21 +90,28 @@ def wall_contact_kernel(
     radius = block_radius[i]
     v = block_velocity[i]
     w = block_angular_velocity[i]
-    mass = 1.0 / block_inv_mass[i]
+    f = block_fragment[i]
     for k in range(wall_count):
         slot = i * wall_count + k
         n = wall_normal[k]
         p = wp.vec3(wall_position[k])
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            wall_spring_energy_out[slot] = 0.0
             continue
         v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            wall_spring_energy_out[slot] = 0.0
             continue
         arm = cp.point - x
         v_rel = v + wp.cross(w, arm) - wall_velocity[k]
+        # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
+        v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+        inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
+        spring = wall_stiffness[k] * cp.area * cp.depth
+        c = energy_dashpot(damping_ratio, spring, v_damp, frag_wall_energy[f * wall_count + k], inv_m)
         load = contact_law(
             n,
             cp.depth,
@@ -100,12 +120,14 @@ def wall_contact_kernel(
             wall_tangential_in[slot],
             wall_stiffness[k],
             shear_ratio * wall_stiffness[k],
-            damping_ratio,
-            mass,
+            c,
+            v_damp,
             wall_friction[k],
             dt,
         )
         wall_tangential_out[slot] = load.tangential
+        # work of the normal spring on the block over the step (first order): its stored energy
+        wall_spring_energy_out[slot] = wp.max(wall_spring_energy_in[slot] - spring * wp.dot(v_rel, n) * dt, 0.0)
         wp.atomic_add(block_force, i, load.force)
         wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
         wp.atomic_add(wall_force, k, -load.force)
@@ -119,8 +141,9 @@ def wall_contact_kernel(
                     wp.atomic_add(measure_force, m, wp.dot(load.force, n))
 
 
-def launch_wall_contact(model, state_in, state_out, control, dt):
-    """Block-wall contact loads into ``state_in``; new tangential history into ``state_out``."""
+def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
+    """Block-wall contact loads into ``state_in``; new tangential history into ``state_out``;
+    ``fragments``: the :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
     if model.block_count == 0 or model.wall_count == 0:
         return
     wp.launch(
@@ -149,9 +172,18 @@ def launch_wall_contact(model, state_in, state_out, control, dt):
             state_in.wall_position,
             control.wall_velocity,
             state_in.wall_tangential,
+            state_in.wall_spring_energy,
+            fragments.label,
+            fragments.mass,
+            fragments.center,
+            fragments.velocity,
+            fragments.angular_velocity,
+            fragments.inv_inertia,
+            fragments.wall_energy,
         ],
         outputs=[
             state_out.wall_tangential,
+            state_out.wall_spring_energy,
             state_in.block_force,
             state_in.block_torque,
             state_in.wall_force,

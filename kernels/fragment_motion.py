@@ -1,0 +1,171 @@
+"""Rigid-body motion of every fragment, for the contact dashpot (recomputed at the start of each step).
+
+A fragment is a set of blocks connected by intact beams; its label is its smallest block index
+(:func:`granwarp.kernels.broad_phase.launch_fragment_labels`, relabelled at every rebuild of the
+candidate list; without block contact the grains, ``Model.block_grain_root``). Per fragment ``f``
+(arrays indexed by the label, so of size N; only the roots are filled):
+
+- ``mass`` (kg, inertial: with mass scaling), ``center`` (m, world centre of mass),
+  ``velocity`` (m/s, of the centre), ``angular_velocity`` (rad/s, from the total angular momentum
+  about the centre and the fragment's inertia tensor), ``inv_inertia`` (1/(kg m^2), world frame,
+  about the centre);
+- ``wall_energy`` (J, F x W): the elastic energy stored in the normal springs of the fragment's
+  contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_spring_energy`` over its blocks;
+- ``contact_energy`` (J, F): the same over its contacts with other fragments (summed by the block
+  contact stage's filter pass, :mod:`granwarp.kernels.block_contact`).
+
+The contact dashpot acts on the fragments' rigid-body velocity at the contact point, not on the
+touching block's own velocity (see :mod:`granwarp.kernels.contact_force`): sized on the fragment's
+mass, it would be explicitly unstable on one block (``c dt / m_block`` up to 5), while the fragment's
+velocity moves by only ``c dt / M`` per step.
+
+Moments are taken about the fragment's root block (offsets of a few block sizes, exact in float32)
+and shifted to the centre of mass; two launches, one atomic pass over the blocks (16 scalar adds
+each) and one pass over the roots. No allocation, no host read: capturable.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def fragment_accumulate_kernel(
+    # model
+    block_rest_position: wp.array(dtype=wp.vec3),
+    block_inv_mass: wp.array(dtype=float),
+    block_inertia: wp.array(dtype=wp.mat33),
+    block_fragment: wp.array(dtype=wp.int32),
+    wall_count: int,
+    # state in
+    block_displacement: wp.array(dtype=wp.vec3),
+    block_orientation: wp.array(dtype=wp.quat),
+    block_velocity: wp.array(dtype=wp.vec3),
+    block_angular_momentum: wp.array(dtype=wp.vec3),
+    wall_spring_energy: wp.array(dtype=float),
+    # outputs (zeroed by the caller)
+    mass: wp.array(dtype=float),
+    moment: wp.array(dtype=wp.vec3),
+    momentum: wp.array(dtype=wp.vec3),
+    angular_momentum: wp.array(dtype=wp.vec3),
+    inertia: wp.array(dtype=wp.mat33),
+    frag_wall_energy: wp.array(dtype=float),
+):
+    """Sum each block's mass, first moment, momentum, angular momentum and inertia about its
+    fragment's root block into the root's slot, and the elastic energy of its wall contacts."""
+    i = wp.tid()
+    f = block_fragment[i]
+    # offset from the root, from the small displacements first (float32 digits)
+    r = (block_rest_position[i] - block_rest_position[f]) + (block_displacement[i] - block_displacement[f])
+    m = 1.0 / block_inv_mass[i]
+    v = block_velocity[i]
+    q = block_orientation[i]
+    R = wp.quat_to_matrix(q)
+    inertia_world = R * block_inertia[i] * wp.transpose(R)
+    wp.atomic_add(mass, f, m)
+    wp.atomic_add(moment, f, m * r)
+    wp.atomic_add(momentum, f, m * v)
+    wp.atomic_add(angular_momentum, f, m * wp.cross(r, v) + block_angular_momentum[i])
+    eye = wp.identity(n=3, dtype=float)
+    wp.atomic_add(inertia, f, inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)))
+
+    for k in range(wall_count):
+        energy = wall_spring_energy[i * wall_count + k]
+        if energy > 0.0:
+            wp.atomic_add(frag_wall_energy, f * wall_count + k, energy)
+
+
+@wp.kernel
+def fragment_finalize_kernel(
+    block_rest_position: wp.array(dtype=wp.vec3),
+    block_fragment: wp.array(dtype=wp.int32),
+    block_displacement: wp.array(dtype=wp.vec3),
+    mass: wp.array(dtype=float),
+    moment: wp.array(dtype=wp.vec3),
+    momentum: wp.array(dtype=wp.vec3),
+    angular_momentum: wp.array(dtype=wp.vec3),
+    inertia: wp.array(dtype=wp.mat33),
+    # outputs
+    center: wp.array(dtype=wp.vec3),
+    velocity: wp.array(dtype=wp.vec3),
+    angular_velocity: wp.array(dtype=wp.vec3),
+    inv_inertia: wp.array(dtype=wp.mat33),
+):
+    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads)."""
+    f = wp.tid()
+    if block_fragment[f] != f:
+        return
+    M = mass[f]
+    d = moment[f] / M
+    P = momentum[f]
+    eye = wp.identity(n=3, dtype=float)
+    inertia_center = inertia[f] - M * (wp.dot(d, d) * eye - wp.outer(d, d))
+    L_center = angular_momentum[f] - wp.cross(d, P)
+    inv = wp.inverse(inertia_center)
+    center[f] = (block_rest_position[f] + block_displacement[f]) + d
+    velocity[f] = P / M
+    angular_velocity[f] = inv * L_center
+    inv_inertia[f] = inv
+
+
+class FragmentMotion:
+    """Preallocated per-fragment arrays (size N, indexed by the fragment label) and their update."""
+
+    def __init__(self, model):
+        n = max(model.block_count, 1)
+        dev = model.device
+        self.mass = wp.zeros(n, dtype=float, device=dev)
+        self.moment = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.angular_momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
+        self.center = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.inv_inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
+        self.wall_energy = wp.zeros(max(n * model.wall_count, 1), dtype=float, device=dev)
+        self.contact_energy = wp.zeros(n, dtype=float, device=dev)
+        #: labels of the last update (the broad phase's array, or the model's grain roots)
+        self.label = model.block_grain_root
+
+    def update(self, model, state, label):
+        """Fill every array from ``state`` with the fragment labels ``label`` (N,) int32."""
+        self.label = label
+        if model.block_count == 0:
+            return
+        for a in (self.mass, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy, self.contact_energy):
+            a.zero_()
+        wp.launch(
+            fragment_accumulate_kernel,
+            dim=model.block_count,
+            inputs=[
+                model.block_rest_position,
+                model.block_inv_mass,
+                model.block_inertia,
+                label,
+                model.wall_count,
+                state.block_displacement,
+                state.block_orientation,
+                state.block_velocity,
+                state.block_angular_momentum,
+                state.wall_spring_energy,
+            ],
+            outputs=[self.mass, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy],
+            device=model.device,
+        )
+        wp.launch(
+            fragment_finalize_kernel,
+            dim=model.block_count,
+            inputs=[
+                model.block_rest_position,
+                label,
+                state.block_displacement,
+                self.mass,
+                self.moment,
+                self.momentum,
+                self.angular_momentum,
+                self.inertia,
+            ],
+            outputs=[self.center, self.velocity, self.angular_velocity, self.inv_inertia],
+            device=model.device,
+        )
