@@ -20,10 +20,11 @@ the input restitution by inverting that (:func:`granwarp.builder.restitution_dam
 Why the fragment's velocity and mass: a grain lands on one or a few blocks of 1/100 - 1/1000 of its
 mass. A dashpot sized on the block (the previous law, ``2 zeta sqrt(kn A m_block)``) damps the
 grain's rebound little (a 4 cm sphere rebounded at 0.80 - 0.97 for inputs 0.2 - 1.0); one sized on
-the grain but acting on the block's own velocity has ``c dt / m_block = 2 zeta omega dt sqrt(M / m)``
-up to about 5, explicitly unstable, and an implicit one on the block (``c / (1 + c dt / m_block)``)
-damps the grain ``1 + c dt / m_block`` times too little, dependent on dt. The fragment's rigid
-velocity moves by only ``c dt / M_eff`` per step: stable at any ``chi``.
+the grain but acting on the block's own velocity has ``c dt / m_block = 2 zeta omega dt sqrt(M / m)``,
+which grows with the grain's block count past the explicit limit 2 (fine meshes near the stable
+step), and an implicit one on the block (``c / (1 + c dt / m_block)``) then damps the grain
+``1 + c dt / m_block`` times too little, dependent on dt. The fragment's rigid velocity moves by only
+``c dt / M_eff`` per step: stable at any ``chi``.
 
 Why the energy and not the stiffness: a linear dashpot ``2 zeta sqrt(K M)`` gives its restitution
 only on a linear spring; on the stiffening vertex contact of a faceted grain it rebounded at 0.29 for

@@ -16,12 +16,15 @@ candidate list; without block contact the grains, ``Model.block_grain_root``). P
 
 The contact dashpot acts on the fragments' rigid-body velocity at the contact point, not on the
 touching block's own velocity (see :mod:`granwarp.kernels.contact_force`): sized on the fragment's
-mass, it would be explicitly unstable on one block (``c dt / m_block`` up to 5), while the fragment's
-velocity moves by only ``c dt / M`` per step.
+mass, a dashpot on one block has ``c dt / m_block = 2 zeta omega dt sqrt(M / m)``, which grows with
+the number of blocks of the grain and passes the explicit limit 2 for fine meshes near the stable
+step, while the fragment's velocity moves by only ``c dt / M`` per step.
 
 Moments are taken about the fragment's root block (offsets of a few block sizes, exact in float32)
-and shifted to the centre of mass; two launches, one atomic pass over the blocks (16 scalar adds
-each) and one pass over the roots. No allocation, no host read: capturable.
+and shifted to the centre of mass; two launches, one atomic pass over the blocks (19 scalar adds
+each) and one pass over the roots, which also zeroes the sums for the next step. No allocation, no
+host read: capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its
+arguments in Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 """
 
 import warp as wp
@@ -43,8 +46,8 @@ def fragment_accumulate_kernel(
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_momentum: wp.array(dtype=wp.vec3),
     wall_spring_energy: wp.array(dtype=float),
-    # outputs (zeroed by the caller)
-    mass: wp.array(dtype=float),
+    # outputs (all zero on entry)
+    mass_sum: wp.array(dtype=float),
     moment: wp.array(dtype=wp.vec3),
     momentum: wp.array(dtype=wp.vec3),
     angular_momentum: wp.array(dtype=wp.vec3),
@@ -62,7 +65,7 @@ def fragment_accumulate_kernel(
     q = block_orientation[i]
     R = wp.quat_to_matrix(q)
     inertia_world = R * block_inertia[i] * wp.transpose(R)
-    wp.atomic_add(mass, f, m)
+    wp.atomic_add(mass_sum, f, m)
     wp.atomic_add(moment, f, m * r)
     wp.atomic_add(momentum, f, m * v)
     wp.atomic_add(angular_momentum, f, m * wp.cross(r, v) + block_angular_momentum[i])
@@ -80,22 +83,24 @@ def fragment_finalize_kernel(
     block_rest_position: wp.array(dtype=wp.vec3),
     block_fragment: wp.array(dtype=wp.int32),
     block_displacement: wp.array(dtype=wp.vec3),
-    mass: wp.array(dtype=float),
+    mass_sum: wp.array(dtype=float),
     moment: wp.array(dtype=wp.vec3),
     momentum: wp.array(dtype=wp.vec3),
     angular_momentum: wp.array(dtype=wp.vec3),
     inertia: wp.array(dtype=wp.mat33),
     # outputs
+    mass: wp.array(dtype=float),
     center: wp.array(dtype=wp.vec3),
     velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
     inv_inertia: wp.array(dtype=wp.mat33),
 ):
-    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads)."""
+    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads);
+    the root's sums are zeroed for the next step (only roots are ever summed into)."""
     f = wp.tid()
     if block_fragment[f] != f:
         return
-    M = mass[f]
+    M = mass_sum[f]
     d = moment[f] / M
     P = momentum[f]
     eye = wp.identity(n=3, dtype=float)
@@ -106,6 +111,12 @@ def fragment_finalize_kernel(
     velocity[f] = P / M
     angular_velocity[f] = inv * L_center
     inv_inertia[f] = inv
+    mass[f] = M
+    mass_sum[f] = 0.0
+    moment[f] = wp.vec3(0.0)
+    momentum[f] = wp.vec3(0.0)
+    angular_momentum[f] = wp.vec3(0.0)
+    inertia[f] = wp.mat33(0.0)
 
 
 class FragmentMotion:
@@ -115,6 +126,7 @@ class FragmentMotion:
         n = max(model.block_count, 1)
         dev = model.device
         self.mass = wp.zeros(n, dtype=float, device=dev)
+        self.mass_sum = wp.zeros(n, dtype=float, device=dev)
         self.moment = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.angular_momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -127,15 +139,26 @@ class FragmentMotion:
         self.contact_energy = wp.zeros(n, dtype=float, device=dev)
         #: labels of the last update (the broad phase's array, or the model's grain roots)
         self.label = model.block_grain_root
+        # recorded launches for one (state, label) pair: State never reallocates its arrays
+        self._key = None
+        self._launches = ()
 
     def update(self, model, state, label):
         """Fill every array from ``state`` with the fragment labels ``label`` (N,) int32."""
         self.label = label
         if model.block_count == 0:
             return
-        for a in (self.mass, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy, self.contact_energy):
-            a.zero_()
-        wp.launch(
+        self.wall_energy.zero_()
+        self.contact_energy.zero_()
+        # the recorded launches hold this state's and labels' arrays (kept alive by the reference)
+        if self._key is None or self._key[0] is not state or self._key[1] is not label:
+            self._launches = self._record(model, state, label)
+            self._key = (state, label)
+        for cmd in self._launches:
+            cmd.launch()
+
+    def _record(self, model, state, label):
+        accumulate = wp.launch(
             fragment_accumulate_kernel,
             dim=model.block_count,
             inputs=[
@@ -150,22 +173,25 @@ class FragmentMotion:
                 state.block_angular_momentum,
                 state.wall_spring_energy,
             ],
-            outputs=[self.mass, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy],
+            outputs=[self.mass_sum, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy],
             device=model.device,
+            record_cmd=True,
         )
-        wp.launch(
+        finalize = wp.launch(
             fragment_finalize_kernel,
             dim=model.block_count,
             inputs=[
                 model.block_rest_position,
                 label,
                 state.block_displacement,
-                self.mass,
+                self.mass_sum,
                 self.moment,
                 self.momentum,
                 self.angular_momentum,
                 self.inertia,
             ],
-            outputs=[self.center, self.velocity, self.angular_velocity, self.inv_inertia],
+            outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia],
             device=model.device,
+            record_cmd=True,
         )
+        return accumulate, finalize
