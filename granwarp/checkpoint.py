@@ -13,7 +13,7 @@ What it holds (npz keys; arrays are plain numpy, no pickles):
 - ``model/block_rest_position`` (N,3) float64 and ``model/beam_blocks`` (B,2): the model the state
   belongs to, compared with the rebuilt one on resume (same positions to 1e-6 of the bed size, same
   beams), so a mesh or packing that came out differently is refused rather than silently misused;
-- block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/spring_energy``, ``contacts/stats`` and the
+- block contact (when on): ``contacts/history``, ``contacts/offset``, ``contacts/normal_spring``, ``contacts/stats`` and the
   broad phase's compact candidate list and motion watch (``broad/candidate_block``, ``candidate_owner``,
   ``candidate_start``, ``candidate_count``, with ``broad/capacity``,
   ``build_displacement``, ``build_orientation``, ``build_beam_intact``, ``block_fragment``, ``watch``,
@@ -110,7 +110,7 @@ def checkpoint_arrays(sim) -> dict:
     if contacts is not None:
         data["contacts/history"] = contacts.history.numpy()
         data["contacts/offset"] = contacts.offset.numpy()
-        data["contacts/spring_energy"] = contacts.spring_energy.numpy()
+        data["contacts/normal_spring"] = contacts.normal_spring.numpy()
         data["contacts/stats"] = contacts.stats.numpy()
         broad = contacts.broad
         for name in _BROAD_ARRAYS:
@@ -273,7 +273,7 @@ def load_checkpoint(path, sim, data=None):
             _put(path, f"broad/{name}", _need(data, path, f"broad/{name}"), getattr(broad, name))
         _put(path, "contacts/history", _need(data, path, "contacts/history"), contacts.history)
         _put(path, "contacts/offset", _need(data, path, "contacts/offset"), contacts.offset)
-        _put(path, "contacts/spring_energy", _need(data, path, "contacts/spring_energy"), contacts.spring_energy)
+        _put(path, "contacts/normal_spring", _need(data, path, "contacts/normal_spring"), contacts.normal_spring)
         _put(path, "contacts/stats", _need(data, path, "contacts/stats"), contacts.stats)
         broad.total = int(_need(data, path, "broad/total"))
         broad.build_count = int(_need(data, path, "broad/build_count"))

@@ -24,8 +24,8 @@ class Contacts:
     - ``history`` (capacity,) vec3 m: tangential spring of the pair in each candidate slot.
     - ``offset`` (capacity,) float m: overlap the pair had when first evaluated, not counted as
       penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`).
-    - ``spring_energy`` (capacity,) float J: elastic energy stored in the pair's normal spring (the
-      spring's work since the pair touched; sizes the contact dashpot).
+    - ``normal_spring`` (capacity,) vec2 (J, m): energy stored in the pair's normal spring (the
+      spring's work since the pair touched) and its overlap at the last step; sizes the dashpot.
     - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
 
     The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are
@@ -47,7 +47,7 @@ class Contacts:
         cap, dev = self.broad.capacity, self.model.device
         self.history = wp.zeros(cap, dtype=wp.vec3, device=dev)
         self.offset = wp.full(cap, -1.0, dtype=float, device=dev)
-        self.spring_energy = wp.zeros(cap, dtype=float, device=dev)
+        self.normal_spring = wp.zeros(cap, dtype=wp.vec2, device=dev)
         #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
         self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
@@ -69,29 +69,29 @@ class Contacts:
         old_capacity = broad.capacity
         total = broad.build(state)
         if broad.capacity != old_capacity:
-            old_history, old_offset, old_energy = self.history, self.offset, self.spring_energy
+            old_history, old_offset, old_energy = self.history, self.offset, self.normal_spring
             self._allocate_slots()
         else:
-            old_history, old_offset, old_energy = wp.clone(self.history), wp.clone(self.offset), wp.clone(self.spring_energy)
+            old_history, old_offset, old_energy = wp.clone(self.history), wp.clone(self.offset), wp.clone(self.normal_spring)
         launch_remap_history(
-            self.model, old_block, old_start, old_history, old_offset, old_energy, broad, self.history, self.offset, self.spring_energy
+            self.model, old_block, old_start, old_history, old_offset, old_energy, broad, self.history, self.offset, self.normal_spring
         )
         return total
 
     def save(self, into=None):
         """Copy of the per-slot history, offset and spring energy (for redoing steps); ``into`` reuses arrays."""
         if into is None or len(into[0]) != len(self.history):
-            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.spring_energy))
+            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.normal_spring))
         wp.copy(into[0], self.history)
         wp.copy(into[1], self.offset)
-        wp.copy(into[2], self.spring_energy)
+        wp.copy(into[2], self.normal_spring)
         return into
 
     def restore(self, saved):
         """Put back what :meth:`save` saved under the same candidate layout (and capacity)."""
         wp.copy(self.history, saved[0])
         wp.copy(self.offset, saved[1])
-        wp.copy(self.spring_energy, saved[2])
+        wp.copy(self.normal_spring, saved[2])
 
     @property
     def layout_version(self) -> int:
@@ -115,7 +115,7 @@ class Contacts:
             self.active_slot,
             self.active_count,
             fragments,
-            self.spring_energy,
+            self.normal_spring,
         )
         self.broad.launch_motion(state_in)
 

@@ -76,8 +76,9 @@ class State:
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
-      - ``wall_spring_energy`` (N W,) J: elastic energy stored in the normal spring of each block-wall
-        pair (the spring's work since the pair touched; sizes the contact dashpot).
+      - ``wall_normal_spring`` (N W,) vec2 (J, m): energy stored in the normal spring of each
+        block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``)
+        and its overlap at the last step; sizes the contact dashpot.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation.
       - ``step_counter`` (1,) int32: steps taken (counted on the device).
@@ -103,7 +104,7 @@ class State:
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
         self.wall_tangential = wp.zeros(n * model.wall_count, dtype=wp.vec3, device=device)
-        self.wall_spring_energy = wp.zeros(n * model.wall_count, dtype=float, device=device)
+        self.wall_normal_spring = wp.zeros(n * model.wall_count, dtype=wp.vec2, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
         self.energy_broken = wp.zeros(1, dtype=wp.float64, device=device)
         self.energy_friction = wp.zeros(1, dtype=wp.float64, device=device)
@@ -125,7 +126,7 @@ class State:
         "wall_position",
         "wall_force",
         "wall_tangential",
-        "wall_spring_energy",
+        "wall_normal_spring",
         "measure_force",
         "energy_broken",
         "energy_friction",

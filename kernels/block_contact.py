@@ -78,7 +78,7 @@ def contact_filter_kernel(
     # outputs
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
-    spring_energy: wp.array(dtype=float),
+    normal_spring: wp.array(dtype=wp.vec2),
     frag_contact_energy: wp.array(dtype=float),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
@@ -106,9 +106,9 @@ def contact_filter_kernel(
     if separated:
         history_out[s] = wp.vec3(0.0)
         offset[s] = 0.0
-        spring_energy[s] = 0.0
+        normal_spring[s] = wp.vec2(0.0)
         return
-    energy = spring_energy[s]
+    energy = normal_spring[s][0]
     if energy > 0.0:
         f_i = block_fragment[i]
         f_j = block_fragment[j]
@@ -152,7 +152,7 @@ def block_contact_kernel(
     # outputs
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
-    spring_energy: wp.array(dtype=float),
+    normal_spring: wp.array(dtype=wp.vec2),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
@@ -180,7 +180,7 @@ def block_contact_kernel(
     depth = cp.depth - base
     if depth <= 0.0 or cp.area <= 0.0:
         history_out[s] = wp.vec3(0.0)
-        spring_energy[s] = 0.0
+        normal_spring[s] = wp.vec2(0.0)
         return
     arm_i = cp.point - x_i
     arm_j = cp.point - x_j
@@ -188,7 +188,8 @@ def block_contact_kernel(
         block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
     )
     spring = normal_stiffness * cp.area * depth
-    energy = spring_energy[s]
+    stored = normal_spring[s]
+    energy = stored[0]
     f_i = block_fragment[i]
     f_j = block_fragment[j]
     c = float(0.0)
@@ -224,8 +225,9 @@ def block_contact_kernel(
         dt,
     )
     history_out[s] = load.tangential
-    # work of the normal spring on the pair over the step (first order): its stored energy
-    spring_energy[s] = wp.max(spring_energy[s] - spring * wp.dot(v_rel, cp.normal) * dt, 0.0)
+    # the spring's work since it touched, kn A (d^2 - d_prev^2) / 2 per step (see wall_contact)
+    work = 0.5 * normal_stiffness * cp.area * (depth * depth - stored[1] * stored[1])
+    normal_spring[s] = wp.vec2(wp.max(stored[0] + work, 0.0), depth)
     wp.atomic_add(block_force, j, load.force)
     wp.atomic_add(block_force, i, -load.force)
     wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
@@ -242,14 +244,14 @@ def remap_history_kernel(
     old_start: wp.array(dtype=wp.int32),
     old_history: wp.array(dtype=wp.vec3),
     old_offset: wp.array(dtype=float),
-    old_energy: wp.array(dtype=float),
+    old_energy: wp.array(dtype=wp.vec2),
     new_block: wp.array(dtype=wp.int32),
     new_owner: wp.array(dtype=wp.int32),
     new_start: wp.array(dtype=wp.int32),
     block_count: int,
     new_history: wp.array(dtype=wp.vec3),
     new_offset: wp.array(dtype=float),
-    new_energy: wp.array(dtype=float),
+    new_energy: wp.array(dtype=wp.vec2),
 ):
     """Carry each pair's tangential history, overlap offset and spring energy from the old candidate
     list to the new one (match by key ``(i, j)`` within block ``i``'s old range); a pair that was not
@@ -258,7 +260,7 @@ def remap_history_kernel(
     s = wp.tid()
     h = wp.vec3(0.0)
     o = float(-1.0)
-    u = float(0.0)
+    u = wp.vec2(0.0)
     if s < new_start[block_count]:
         i = new_owner[s]
         j = new_block[s]
@@ -272,13 +274,14 @@ def remap_history_kernel(
     new_energy[s] = u
 
 
-def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count, fragments, spring_energy):
+def launch_block_contact(model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count, fragments, normal_spring):
     """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
     over the capacity (slots past ``candidate_start[N]`` exit at once), then the common-plane pass over
     the slots that may touch (``active_slot`` (capacity,) int32 and ``active_count`` (1,) int32 are
     scratch, preallocated by the caller; ``fragments`` the
-    :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``; ``spring_energy``
-    (capacity,) the stored normal spring energy of each slot, J, updated in place). No host value that changes between builds is baked in, so
+    :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``; ``normal_spring``
+    (capacity,) vec2 the stored normal spring energy (J) and last overlap (m) of each slot, updated
+    in place). No host value that changes between builds is baked in, so
     the launches are capturable until the capacity grows."""
     n = broad.capacity if model.block_count else 0
     if n == 0:
@@ -299,7 +302,7 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             state_in.block_orientation,
             fragments.label,
         ],
-        outputs=[history_out, offset, spring_energy, fragments.contact_energy, active_slot, active_count],
+        outputs=[history_out, offset, normal_spring, fragments.contact_energy, active_slot, active_count],
         device=model.device,
     )
     wp.launch(
@@ -331,7 +334,7 @@ def launch_block_contact(model, broad, state_in, history_in, history_out, offset
             fragments.inv_inertia,
             fragments.contact_energy,
         ],
-        outputs=[history_out, offset, spring_energy, state_in.block_force, state_in.block_torque, stats, energy_friction],
+        outputs=[history_out, offset, normal_spring, state_in.block_force, state_in.block_torque, stats, energy_friction],
         device=model.device,
     )
 

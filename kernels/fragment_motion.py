@@ -10,7 +10,7 @@ candidate list; without block contact the grains, ``Model.block_grain_root``). P
   about the centre and the fragment's inertia tensor), ``inv_inertia`` (1/(kg m^2), world frame,
   about the centre);
 - ``wall_energy`` (J, F x W): the elastic energy stored in the normal springs of the fragment's
-  contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_spring_energy`` over its blocks;
+  contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_normal_spring[.][0]`` over its blocks;
 - ``contact_energy`` (J, F): the same over its contacts with other fragments (summed by the block
   contact stage's filter pass, :mod:`granwarp.kernels.block_contact`).
 
@@ -45,7 +45,7 @@ def fragment_accumulate_kernel(
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_momentum: wp.array(dtype=wp.vec3),
-    wall_spring_energy: wp.array(dtype=float),
+    wall_normal_spring: wp.array(dtype=wp.vec2),
     # outputs (all zero on entry)
     mass_sum: wp.array(dtype=float),
     moment: wp.array(dtype=wp.vec3),
@@ -73,7 +73,7 @@ def fragment_accumulate_kernel(
     wp.atomic_add(inertia, f, inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)))
 
     for k in range(wall_count):
-        energy = wall_spring_energy[i * wall_count + k]
+        energy = wall_normal_spring[i * wall_count + k][0]
         if energy > 0.0:
             wp.atomic_add(frag_wall_energy, f * wall_count + k, energy)
 
@@ -171,7 +171,7 @@ class FragmentMotion:
                 state.block_orientation,
                 state.block_velocity,
                 state.block_angular_momentum,
-                state.wall_spring_energy,
+                state.wall_normal_spring,
             ],
             outputs=[self.mass_sum, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy],
             device=model.device,

@@ -66,7 +66,7 @@ def wall_contact_kernel(
     wall_position: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_tangential_in: wp.array(dtype=wp.vec3),
-    wall_spring_energy_in: wp.array(dtype=float),
+    wall_normal_spring_in: wp.array(dtype=wp.vec2),
     # fragments (FragmentMotion of this step)
     block_fragment: wp.array(dtype=wp.int32),
     frag_mass: wp.array(dtype=float),
@@ -77,7 +77,7 @@ def wall_contact_kernel(
     frag_wall_energy: wp.array(dtype=float),
     # outputs
     wall_tangential_out: wp.array(dtype=wp.vec3),
-    wall_spring_energy_out: wp.array(dtype=float),
+    wall_normal_spring_out: wp.array(dtype=wp.vec2),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     wall_force: wp.array(dtype=wp.vec3),
@@ -97,13 +97,13 @@ def wall_contact_kernel(
         p = wp.vec3(wall_position[k])
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
-            wall_spring_energy_out[slot] = 0.0
+            wall_normal_spring_out[slot] = wp.vec2(0.0)
             continue
         v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
             wall_tangential_out[slot] = wp.vec3(0.0)
-            wall_spring_energy_out[slot] = 0.0
+            wall_normal_spring_out[slot] = wp.vec2(0.0)
             continue
         arm = cp.point - x
         v_rel = v + wp.cross(w, arm) - wall_velocity[k]
@@ -111,6 +111,9 @@ def wall_contact_kernel(
         v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
         inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
         spring = wall_stiffness[k] * cp.area * cp.depth
+        # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
+        # constant area, no drift in a persistent contact); the fragment's sum is of the last step
+        stored = wall_normal_spring_in[slot]
         c = energy_dashpot(damping_ratio, spring, v_damp, frag_wall_energy[f * wall_count + k], inv_m)
         load = contact_law(
             n,
@@ -126,8 +129,8 @@ def wall_contact_kernel(
             dt,
         )
         wall_tangential_out[slot] = load.tangential
-        # work of the normal spring on the block over the step (first order): its stored energy
-        wall_spring_energy_out[slot] = wp.max(wall_spring_energy_in[slot] - spring * wp.dot(v_rel, n) * dt, 0.0)
+        work = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
+        wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + work, 0.0), cp.depth)
         wp.atomic_add(block_force, i, load.force)
         wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
         wp.atomic_add(wall_force, k, -load.force)
@@ -172,7 +175,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             state_in.wall_position,
             control.wall_velocity,
             state_in.wall_tangential,
-            state_in.wall_spring_energy,
+            state_in.wall_normal_spring,
             fragments.label,
             fragments.mass,
             fragments.center,
@@ -183,7 +186,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
         ],
         outputs=[
             state_out.wall_tangential,
-            state_out.wall_spring_energy,
+            state_out.wall_normal_spring,
             state_in.block_force,
             state_in.block_torque,
             state_in.wall_force,
