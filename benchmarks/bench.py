@@ -42,6 +42,7 @@ KERNEL_STAGE = {
     "motion_kernel": "skin_watch",
     "beam_change_kernel": "skin_watch",
     "integrate_blocks_kernel": "integration",
+    "fragment_motion": "fragment_motion",
     "plate_monitor_kernel": "plate_walls",
     "count_step_kernel": "plate_walls",
     "advance_walls_kernel": "plate_walls",
@@ -57,6 +58,7 @@ STAGES = [
     ("contact_forces", "contact forces"),
     ("beams", "beams"),
     ("wall_contact", "wall contact"),
+    ("fragment_motion", "fragment motion (contact dashpot)"),
     ("integration", "integration"),
     ("plate_walls", "plate monitor + wall motion"),
     ("bookkeeping", "bookkeeping (saves, host reads, memsets)"),
@@ -108,10 +110,10 @@ def _arrays_of(obj):
 
 
 def held_array_bytes(sim) -> int:
-    """Bytes of every Warp array held by the model, state, backup state, control, contacts and
-    broad phase of ``sim`` (views counted once: the union of the address ranges). The broad
+    """Bytes of every Warp array held by the model, state, backup state, control, fragment motion,
+    contacts and broad phase of ``sim`` (views counted once: the union of the address ranges). The broad
     phase's hash grid and Warp's own scratch are native allocations, not counted."""
-    owners = [sim.model, sim.state, sim._backup, sim.control, sim]
+    owners = [sim.model, sim.state, sim._backup, sim.control, sim, sim.solver.fragments]
     if sim.contacts is not None:
         owners += [sim.contacts, sim.contacts.broad]
     spans = sorted({(a.ptr, a.ptr + a.capacity) for o in owners for a in _arrays_of(o) if a.ptr})
@@ -189,6 +191,20 @@ def timed_pass(sim, steps: int):
         contacts.build = build
         contacts.broad.read_watch = read_watch
         patched = [(contacts, "build"), (contacts.broad, "read_watch")]
+    # the fragment motion replays recorded launches (no wp.launch): time the whole update
+    fragments = sim.solver.fragments
+    orig_update = fragments.update
+
+    def update(model, state, label):
+        wp.synchronize_device(dev)
+        t0 = time.perf_counter()
+        orig_update(model, state, label)
+        wp.synchronize_device(dev)
+        per_kernel["fragment_motion"] += time.perf_counter() - t0
+        launches["fragment_motion"] += 1
+
+    fragments.update = update
+    patched.append((fragments, "update"))
     use_graph = sim._use_graph
     sim._use_graph = False
     wp.launch = launch

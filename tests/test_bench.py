@@ -30,9 +30,9 @@ def test_bench_writes_finite_positive_figures(tmp_path, capsys):
     assert r["device"] == "cpu" and r["device_name"] and r["steps"] == 20
     assert r["mean_active_contacts"] >= 0
     stages = r["stage_ms"]
-    for key in ("broad_phase", "narrow_phase", "beams", "wall_contact", "integration", "bookkeeping"):
+    for key in ("broad_phase", "narrow_phase", "beams", "wall_contact", "fragment_motion", "integration", "bookkeeping"):
         assert math.isfinite(stages[key]) and stages[key] >= 0, key
-    assert stages["beams"] > 0 and stages["integration"] > 0 and stages["narrow_phase"] > 0
+    assert stages["beams"] > 0 and stages["integration"] > 0 and stages["narrow_phase"] > 0 and stages["fragment_motion"] > 0
     assert stages["contact_forces"] is None  # fused into the common-plane kernel
     assert r["plate_force_start"] > 0  # the plate presses on the bed during the timing
     printed = capsys.readouterr().out
