@@ -42,6 +42,17 @@ class ImpactResult:
         """Normal rebound/arrival speed ratio of the centre of mass."""
         return float(-self.velocity_out[2] / self.velocity_in[2])
 
+    @property
+    def contact_restitution(self) -> float:
+        """Normal rebound/arrival speed ratio of the contact point, for a frictionless impact of a
+        grain that arrives without spin: the floor's impulse ``J = m dV_z`` is vertical, so the
+        grain's spin ``w`` gives the lever ``rho x z = I w / J``, and the contact point leaves at
+        ``V_z + w . (rho x z)``. On a faceted sphere the first contact is a vertex off the centre
+        line: even a rigid elastic one then leaves with ``V_z < |V_z,in|`` (the rest is spin)."""
+        impulse = self.mass * (self.velocity_out[2] - self.velocity_in[2])
+        lever = self.inertia @ self.omega_out / impulse
+        return float((self.velocity_out[2] + self.omega_out @ lever) / -self.velocity_in[2])
+
 
 def grain_motion(model, state):
     """Centre of mass (m), its velocity (m/s), the rigid-body angular velocity (rad/s, from the

@@ -43,7 +43,7 @@ def plot(rows):
     axes[0].set_ylabel("vt' (m/s)")
     axes[1].set_xlabel("vt / vn")
     axes[1].set_ylabel("-R w' (m/s)")
-    axes[1].set_ylim(0.9, 1.3)
+    axes[1].set_ylim(0.8, 1.3)
     for ax in axes:
         ax.legend(fontsize=7)
     fig.suptitle("Oblique impact in gross sliding, mu = 0.3, e = 0.5 (Chung & Ooi test 4)", fontsize=10)

@@ -1,8 +1,9 @@
 """Chung & Ooi (2011) test 3: rebound of an unbreakable meshed sphere against the input restitution.
 
 A 4 cm sphere (1 cm and 1.2 cm tets, three random orientations each) arrives at 1 m/s on the
-concrete floor (``kn = 0.1 E / h``), no gravity; rebound/arrival speed of its centre of mass for
-e_in = 0.2, 0.4, 0.6, 0.8, 1.0, next to one regular tet landing flat (the law on one block) and the
+concrete floor (``kn = 0.1 E / h``), no gravity; rebound/arrival speed of its centre of mass and
+of its contact point (``ImpactResult.contact_restitution``: a faceted sphere lands on a vertex off
+the centre line, so part of the rebound goes into spin) for e_in = 0.2, 0.4, 0.6, 0.8, 1.0, next to one regular tet landing flat (the law on one block) and the
 previous law's sphere (block-mass dashpot, from docs/validation.md before this change). Then two
 such spheres (1.2 cm tets) colliding head-on at 1 m/s relative, frictionless: restitution of the
 normal relative velocity at the contact point, from the impulse and the spins (``--no-pairs`` skips).
@@ -105,26 +106,28 @@ def grain_pair(e, seed, diameter=0.04, mesh_size=0.012, speed=0.5, device="cpu")
 def plot(data):
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
     ax.plot([0, 1], [0, 1], "k:", lw=1, label="measured = input")
     x = list(INPUTS)
     ax.plot(x, [BEFORE[e] for e in x], "x--", color="0.5", label="before: block-mass dashpot (1 cm tets)")
     ax.plot(x, [r["block"] for r in data["normal"]], "s", mfc="none", label="one block, flat landing")
-    for mesh, marker in zip(MESHES, "o^"):
-        values = np.array([[r["sphere"][f"{mesh}"][str(s)] for s in SEEDS] for r in data["normal"]])
-        ax.errorbar(x, values.mean(1), yerr=[values.mean(1) - values.min(1), values.max(1) - values.mean(1)], fmt=marker,
-                    capsize=3, label=f"meshed sphere, {mesh * 1e3:.0f} mm tets ({len(SEEDS)} orientations)")
+    for k, (mesh, marker) in enumerate(zip(MESHES, "o^")):
+        for key, fill, what in (("sphere", "none", "centre"), ("contact_point", None, "contact point")):
+            values = np.array([[r[key][f"{mesh}"][str(s)] for s in SEEDS] for r in data["normal"]])
+            shift = (0.008 if key == "contact_point" else -0.008) + 0.004 * k
+            ax.errorbar(np.array(x) + shift, values.mean(1), yerr=[values.mean(1) - values.min(1), values.max(1) - values.mean(1)],
+                        fmt=marker, mfc=fill, color=f"C{1 + k}", capsize=2, ms=5,
+                        label=f"sphere {mesh * 1e3:.0f} mm tets, {what} ({len(SEEDS)} orientations)")
     if data.get("pairs"):
         ep = np.array([[p["e_contact"] for p in row["seeds"]] for row in data["pairs"]])
-        ax.plot([row["input"] for row in data["pairs"]], ep.mean(1), "D", mfc="none", label="two spheres head-on (4 orientations)")
+        ax.plot([row["input"] for row in data["pairs"]], ep.mean(1), "D", mfc="none", color="C4", label="two spheres head-on, contact point (mean of 4 orientations)")
     ax.set_xlabel("input restitution")
     ax.set_ylabel("rebound / arrival speed")
     ax.set_title("Normal impact at 1 m/s, 4 cm sphere (Chung & Ooi test 3)", fontsize=10)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1)
     ax.set_xlim(0.1, 1.05)
     ax.set_ylim(0.0, 1.05)
-    fig.tight_layout()
-    fig.savefig(IMAGES / "restitution.png", dpi=100)
+    fig.savefig(IMAGES / "restitution.png", dpi=100, bbox_inches="tight")
     log(f"wrote {IMAGES / 'restitution.png'}")
 
 
@@ -142,15 +145,17 @@ def main(argv=None):
     rows = []
     for e in INPUTS:
         blk, _ = block_impact(e, dt_safety=0.025)
-        row = {"input": e, "block": blk, "sphere": {}, "contact_time": {}}
+        row = {"input": e, "block": blk, "sphere": {}, "contact_point": {}, "contact_time": {}}
         for mesh in MESHES:
-            row["sphere"][f"{mesh}"], row["contact_time"][f"{mesh}"] = {}, {}
+            row["sphere"][f"{mesh}"], row["contact_point"][f"{mesh}"], row["contact_time"][f"{mesh}"] = {}, {}, {}
             for seed in SEEDS:
                 t0 = time.time()
                 r = floor_impact(diameter=0.04, mesh_size=mesh, velocity=(0, 0, -1.0), restitution=e, seed=seed, dt_safety=DT_SAFETY)
                 row["sphere"][f"{mesh}"][str(seed)] = r.restitution
+                row["contact_point"][f"{mesh}"][str(seed)] = r.contact_restitution
                 row["contact_time"][f"{mesh}"][str(seed)] = r.contact_time
-                log(f"e = {e}: {mesh * 1e3:.0f} mm seed {seed}: {r.restitution:.4f} ({r.steps} steps, {time.time() - t0:.0f} s)")
+                log(f"e = {e}: {mesh * 1e3:.0f} mm seed {seed}: centre {r.restitution:.4f}, contact point {r.contact_restitution:.4f} "
+                    f"({r.steps} steps, {time.time() - t0:.0f} s)")
         rows.append(row)
     pairs = []
     if not args.no_pairs:
@@ -166,12 +171,14 @@ def main(argv=None):
     data = {"dt_safety": DT_SAFETY, "normal": rows, "pairs": pairs, "before": BEFORE}
     save("restitution", data)
 
-    head = "| input e | one block | " + " | ".join(f"sphere {m * 1e3:.0f} mm, seeds {', '.join(map(str, SEEDS))}" for m in MESHES) + " | before (1 cm) |"
-    print(head)
-    print("|" + "---|" * (head.count("|") - 1))
-    for r in rows:
-        cells = [" / ".join(f"{r['sphere'][f'{m}'][str(s)]:.4f}" for s in SEEDS) for m in MESHES]
-        print(f"| {r['input']} | {r['block']:.4f} | " + " | ".join(cells) + f" | {BEFORE[r['input']]:.4f} |")
+    for key, what in (("sphere", "centre of mass"), ("contact_point", "contact point")):
+        print(f"\n{what}:")
+        head = "| input e | one block | " + " | ".join(f"sphere {m * 1e3:.0f} mm, seeds {', '.join(map(str, SEEDS))}" for m in MESHES) + " | before (1 cm, centre) |"
+        print(head)
+        print("|" + "---|" * (head.count("|") - 1))
+        for r in rows:
+            cells = [" / ".join(f"{r[key][f'{m}'][str(s)]:.4f}" for s in SEEDS) for m in MESHES]
+            print(f"| {r['input']} | {r['block']:.4f} | " + " | ".join(cells) + f" | {BEFORE[r['input']]:.4f} |")
     if pairs:
         print()
         print("| input e | two spheres, contact-point restitution, seeds " + ", ".join(map(str, PAIR_SEEDS)) + " |")
