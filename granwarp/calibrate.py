@@ -321,14 +321,52 @@ def compression_test(mesh: TetMesh, beam_young: float, beam_poisson: float, kapp
 
 
 # --------------------------------------------------------------------------- cache
-def _cache_file(kind: str, params: dict, cache_dir=None) -> tuple[Path, str]:
+def _gmsh_version_or_none():
+    """The installed gmsh's version, or None where gmsh is absent (a GPU node meshing from the cache)."""
     from .mesh import _gmsh_version
 
-    params = dict(params, kind=kind, revision=CALIBRATION_REVISION, gmsh=_gmsh_version())
+    try:
+        return _gmsh_version()
+    except MeshError:
+        return None
+
+
+def _cache_file(kind: str, params: dict, cache_dir=None) -> tuple[Path, str]:
+    params = dict(params, kind=kind, revision=CALIBRATION_REVISION, gmsh=_gmsh_version_or_none())
     key = json.dumps(params, sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     return folder / f"calibration_{kind}_{digest}.json", key
+
+
+#: calibrations shipped with granwarp (``granwarp/calibrations.json``): the examples' materials and
+#: mesh sizes, so that ``calibrated = true`` runs on a clean checkout. Each entry holds the ``kind``,
+#: the ``params`` of the cache key without the gmsh version (meshes of other gmsh versions differ in
+#: detail, not in statistics), the ``result`` and its ``source`` (command, device, gmsh version).
+PACKAGED_CALIBRATIONS = Path(__file__).with_name("calibrations.json")
+
+
+def _packaged_key(kind: str, params: dict) -> str:
+    return json.dumps(dict(params, kind=kind, revision=CALIBRATION_REVISION), sort_keys=True)
+
+
+def _read_packaged(kind: str, params: dict):
+    """The shipped calibration for ``params`` (a dict as for :func:`_cache_file`), or None."""
+    try:
+        entries = json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"]
+    except (OSError, ValueError, KeyError):
+        return None
+    key = _packaged_key(kind, params)
+    for entry in entries:
+        if _packaged_key(entry["kind"], entry["params"]) == key:
+            return entry["result"]
+    return None
+
+
+def _lookup(kind: str, params: dict, cache_dir=None):
+    """A calibration result from the user's cache (same gmsh version), else the shipped table, else None."""
+    found = _read_json(*_cache_file(kind, params, cache_dir))
+    return found if found is not None else _read_packaged(kind, params)
 
 
 def _read_json(path: Path, key: str):
@@ -378,7 +416,7 @@ def calibrate_stiffness(young: float, poisson: float, mesh_size: float, kappa: f
     Raises GranwarpError naming ``material.poisson`` when the lattice cannot reach it."""
     params = dict(stiffness_params(mesh_size, kappa, side), poisson=round(float(poisson), 6), tol=float(tol))
     path, key = _cache_file("stiffness", params, cache_dir)
-    cached = _read_json(path, key) if use_cache else None
+    cached = _lookup("stiffness", params, cache_dir) if use_cache else None
     say = log or (lambda msg: None)
     if cached is None:
         mesh = mesh_box(params["side"], mesh_size, cache_dir=cache_dir)
@@ -446,9 +484,13 @@ class CrushResult:
     at the peak), ``strength`` (Pa, Hiramatsu-Oka of the peak), the sampled ``displacement`` and
     ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
     and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
-    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J):
-    plate work, kinetic, beam elastic, broken, friction. ``floor_force`` (N) is the floor's load at
-    the same samples (equal to the plate's in quasi-static loading)."""
+    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J) of the
+    budget (:func:`granwarp.simulation.energy_budget`): ``plate_work`` (both platens' work, booked on
+    the device), ``kinetic`` (inertial), ``beam_elastic``, ``contact_elastic``, ``broken``,
+    ``friction``, ``damping`` (local), ``beam_damping``, ``dashpot``, ``contact_nonconservative``,
+    ``damping_reference`` and ``gravity`` (works), and the relative ``balance_error``.
+    ``floor_force`` (N) is the floor's load at the same samples (equal to the plate's in
+    quasi-static loading)."""
 
     peak_force: float
     peak_displacement: float
@@ -514,6 +556,35 @@ def crush_config(material: dict, diameter: float, mesh_size: float, seed: int = 
     return cfg, rig
 
 
+#: diagnostics keys of a crushing's energy samples and the names :class:`CrushResult` gives them
+_ENERGY_KEYS = (
+    "work_walls",
+    "kinetic_energy_inertial",
+    "beam_energy",
+    "energy_contact_elastic",
+    "energy_broken",
+    "energy_friction",
+    "energy_damping",
+    "energy_beam_damping",
+    "energy_dashpot",
+    "energy_contact_nonconservative",
+    "work_damping_reference",
+)
+_ENERGY_NAMES = (
+    "plate_work",
+    "kinetic",
+    "beam_elastic",
+    "contact_elastic",
+    "broken",
+    "friction",
+    "damping",
+    "beam_damping",
+    "dashpot",
+    "contact_nonconservative",
+    "damping_reference",
+)
+
+
 def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, **rig) -> CrushResult:
     """Crush one sphere between the floor and a plate closing at ``plate_speed`` (m/s: each moves
     at half of it, symmetrically, so the grain's rigid-body mode is not driven).
@@ -529,7 +600,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
 
     import warp as wp
 
-    from .simulation import Simulation, diagnostics
+    from .simulation import Simulation, diagnostics, energy_budget
 
     cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
     sim = Simulation(cfg, device=device)
@@ -545,7 +616,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     chunk = max(1, round(1.0e-3 / rig["samples_per_mm"] / (speed * sim.dt)))
     max_travel = rig["max_travel_fraction"] * diameter
     disp, force, floor, energy_rows = [], [], [], []
-    peak, stopped, work = 0.0, "travel", 0.0
+    peak, stopped = 0.0, "travel"
     t0 = time.perf_counter()
     last_print = t0
     while True:
@@ -554,13 +625,11 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
         f = float(wf[1][2])  # the grain pushes the plate up (+z)
         floor.append(-float(wf[0][2]))
         travel = speed * sim.time
-        # work of both platens, each moving half the closing travel
-        mean_load = 0.5 * (f + floor[-1])
-        work += 0.5 * (mean_load + (0.5 * (force[-1] + floor[-2]) if force else 0.0)) * (travel - (disp[-1] if disp else 0.0))
         disp.append(travel)
         force.append(f)
-        d = diagnostics(model, sim.state)
-        energy_rows.append((work, d["kinetic_energy"], d["beam_energy"], d["energy_broken"], d["energy_friction"]))
+        d = diagnostics(model, sim.state, sim.contacts)
+        b = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)
+        energy_rows.append([d[k] for k in _ENERGY_KEYS] + [b["work_gravity"], b["energy_balance_error"]])
         peak = max(peak, f)
         if d["broken_beams"] > 0 and f < rig["stop_fraction"] * peak:
             stopped = "drop"
@@ -576,7 +645,7 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     k = int(np.argmax(force))
     intact = sim.state.beam_intact.numpy()
     e = np.asarray(energy_rows)
-    names = ("plate_work", "kinetic", "beam_elastic", "broken", "friction")
+    names = _ENERGY_NAMES + ("gravity", "balance_error")
     return CrushResult(
         peak_force=float(force[k]),
         peak_displacement=float(disp[k]),
@@ -621,7 +690,7 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
     params = strength_params(material, diameter, mesh_size)
     path, key = _cache_file("strength", params, cache_dir)
     if use_cache:
-        cached = _read_json(path, key)
+        cached = _lookup("strength", params, cache_dir)
         if cached is not None and cached.get("orientations", 0) >= orientations:
             return cached
     target = hiramatsu_oka_force(material["tensile_strength"], diameter)
@@ -710,7 +779,7 @@ def apply_calibration(material, cfg: dict) -> None:
     hint = "run 'granwarp calibrate CONFIG' first (or give material.beam_young etc. explicitly)"
     if material.beam_young is None or material.beam_poisson is None:
         params = dict(stiffness_params(h, material.shear_coefficient), poisson=round(float(material.poisson), 6), tol=1.0e-3)
-        found = _read_json(*_cache_file("stiffness", params))
+        found = _lookup("stiffness", params)
         if found is None:
             raise ConfigError(f"material.calibrated = true but no stiffness calibration is cached for mesh size {h:g} m and poisson {material.poisson:g}; {hint}")
         if material.beam_young is None:
@@ -719,7 +788,7 @@ def apply_calibration(material, cfg: dict) -> None:
             material.beam_poisson = found["beam_poisson"]
     if material.beam_tensile_strength is None or material.beam_shear_strength is None:
         m = dict(cfg["material"], beam_young=material.beam_young, beam_poisson=material.beam_poisson)
-        found = _read_json(*_cache_file("strength", strength_params(m, _grain_diameter(cfg), h)))
+        found = _lookup("strength", strength_params(m, _grain_diameter(cfg), h))
         if found is None:
             raise ConfigError(f"material.calibrated = true but no strength calibration is cached for this material and a {cfg['grains']['diameter']:g} m sphere at mesh size {h:g} m; {hint}")
         if material.beam_tensile_strength is None:

@@ -41,7 +41,7 @@ class Solver:
         # fragments: the broad phase's labels (relabelled at each rebuild), else the grains
         label = contacts.broad.block_fragment if contacts is not None else model.block_grain_root
         self.fragments.update(model, state_in, label)
-        launch_beam_forces(model, state_in, state_out)
+        launch_beam_forces(model, state_in, state_out, dt)
         launch_wall_contact(model, state_in, state_out, control, dt, self.fragments)
         if contacts is not None:
             contacts.collide_and_apply(model, state_in, state_out, dt, self.fragments)

@@ -37,6 +37,17 @@ Tangential: an incremental spring ``s += v_t dt`` (the history, m) kept per cont
 into the current contact plane (length kept), ``Ft = -ks A s``, capped by Coulomb ``|Ft| <= mu Fn``
 (on sliding the spring is shortened to the cap, and the work of the slip is booked as friction
 dissipation). ``v_t`` is the blocks' own relative velocity.
+
+Energy of the step (J, on the relative velocity at the contact point, so the three add up to the work
+the bodies do against the contact force, ``-F . v_rel dt``): ``friction_work`` (above),
+``dashpot_work`` (the normal force beyond the spring's ``kn A d``, times the blocks' approach:
+``c v_d v_n dt``, or ``kn A d v_n dt`` when the force is cut at zero; the dashpot pushes on the
+fragments' approach ``v_d``, so a step where the touching block vibrates against its fragment's
+motion can book a little negative work, while a contact's sum over its duration is a loss) and
+``spring_work`` (work done on the normal and tangential springs, the friction share taken out;
+negative while they unload). The springs' energy is booked as work, not as ``kn A d^2 / 2``: the area
+depends on the pose, so that is not the energy the law stores (for a vertex on a wall ``A ~ d^2`` and
+it is twice the work put in).
 """
 
 import warp as wp
@@ -46,15 +57,14 @@ wp.set_module_options({"enable_backward": False})
 
 @wp.struct
 class ContactLoad:
-    """Force on body ``b`` (the one the normal points to), the new tangential history, the
-    energy dissipated by friction in this step (J) and the dashpot's normal impulse over the step
-    (N s, along the normal, after the no-tension clamp: ``(Fn - kn A d) dt``; the work it took from
-    the blocks' motion is ``-damping_impulse * v_n`` with ``v_n`` their normal relative velocity)."""
+    """Force on body ``b`` (the one the normal points to), the new tangential history and the
+    energy of the step (J): dissipated by friction, taken by the dashpot, done on the springs."""
 
     force: wp.vec3
     tangential: wp.vec3
     friction_work: float
-    damping_impulse: float
+    dashpot_work: float
+    spring_work: float
 
 
 @wp.func
@@ -134,8 +144,8 @@ def contact_law(
     k_n = normal_stiffness * area
     spring = k_n * depth
     f_n = wp.max(spring - damping * damping_velocity, 0.0)
-    # what the dashpot transmits in this step (N s); the law never pulls, so it is at least -spring dt
-    damping_impulse = (f_n - spring) * dt
+    # the dashpot's impulse over the step is (f_n - spring) dt (N s): the law never pulls, so it is at
+    # least -spring dt; its work on the blocks' motion is dashpot_work below
     v_n = wp.dot(v_rel, normal)
 
     v_t = v_rel - v_n * normal
@@ -159,6 +169,7 @@ def contact_law(
     out.force = f_n * normal + f_t
     out.tangential = s
     out.friction_work = work
-    out.damping_impulse = damping_impulse
+    out.dashpot_work = (spring - f_n) * v_n * dt
+    out.spring_work = -(spring * v_n + wp.dot(f_t, v_t)) * dt - work
     return out
 
