@@ -206,8 +206,11 @@ def block_contact_kernel(
         block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
     )
     spring = normal_stiffness * cp.area * depth
+    # the spring's work since it touched, kn A (d^2 - d_prev^2) / 2 per step (see wall_contact); the
+    # fragments' sums are of the last step, this contact's step is added
     stored = normal_spring[s]
-    energy = stored[0]
+    stored_step = 0.5 * normal_stiffness * cp.area * (depth * depth - stored[1] * stored[1])
+    energy = wp.max(stored[0] + stored_step, 0.0)
     f_i = block_fragment[i]
     f_j = block_fragment[j]
     c = float(0.0)
@@ -223,12 +226,12 @@ def block_contact_kernel(
             f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
         )
         # the pair's stored energy: the smaller of the two fragments' sums over their contacts
-        energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]))
-        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m)
+        energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
     else:
         # the two faces of a crack inside one fragment: the blocks are the bodies
         v_damp = wp.dot(v_rel, cp.normal)
-        c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j])
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j], dt)
     load = contact_law(
         cp.normal,
         depth,
@@ -243,8 +246,6 @@ def block_contact_kernel(
         dt,
     )
     history_out[s] = load.tangential
-    # the spring's work since it touched, kn A (d^2 - d_prev^2) / 2 per step (see wall_contact)
-    stored_step = 0.5 * normal_stiffness * cp.area * (depth * depth - stored[1] * stored[1])
     normal_spring[s] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), depth)
     wp.atomic_add(block_force, j, load.force)
     wp.atomic_add(block_force, i, -load.force)

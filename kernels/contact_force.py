@@ -106,18 +106,23 @@ def inverse_point_mass(
 
 
 @wp.func
-def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy: float, inv_mass: float):
+def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy: float, inv_mass: float, dt: float):
     """Dashpot ``c`` (N s/m) of one block contact whose spring pushes with ``spring`` (N), for the
     damping factor ``chi`` (``factor``), the rigid-body normal relative velocity ``damping_velocity``
     (m/s), the elastic energy ``energy`` (J) of all the contacts of that fragment pair (or fragment and
     wall) and their rigid-body inverse effective mass ``inv_mass`` (1/kg):
     ``c = chi spring / v_ref``, ``v_ref = sqrt(v_d^2 + 2 U / M_eff)``, so the dashpot pushes with
     ``chi spring |v_d| / v_ref``: ``chi`` times the spring force times the square root of the kinetic
-    share of the contact's normal energy."""
+    share of the contact's normal energy. Capped at ``M_eff / (2 dt)``, so that one step's damping
+    impulse stays below half the approach momentum ``M_eff |v_d|`` (explicitly stable with up to
+    four such contacts on one body): no change for a grain (``c dt / M_eff`` ~ 1e-3) nor for a lone
+    block that takes 30 steps or more over its contact, but a lone block resolving its contact in
+    one or two steps with a large ``chi`` (e = 0.01: 21.7) rebounded at 3.3 times its arrival
+    speed without it."""
     v_ref = wp.sqrt(damping_velocity * damping_velocity + 2.0 * energy * inv_mass)
     if v_ref <= 0.0 or factor <= 0.0:
         return float(0.0)
-    return factor * spring / v_ref
+    return wp.min(factor * spring / v_ref, 0.5 / (dt * inv_mass))
 
 
 @wp.func

@@ -131,9 +131,12 @@ def wall_contact_kernel(
         inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
         spring = wall_stiffness[k] * cp.area * cp.depth
         # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
-        # constant area, no drift in a persistent contact); the fragment's sum is of the last step
+        # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
+        # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
         stored = wall_normal_spring_in[slot]
-        c = energy_dashpot(damping_ratio, spring, v_damp, frag_wall_energy[f * wall_count + k], inv_m)
+        stored_step = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
+        energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
         load = contact_law(
             n,
             cp.depth,
@@ -148,8 +151,7 @@ def wall_contact_kernel(
             dt,
         )
         wall_tangential_out[slot] = load.tangential
-        work = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
-        wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + work, 0.0), cp.depth)
+        wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
         wp.atomic_add(block_force, i, load.force)
         wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
         wp.atomic_add(wall_force, k, -load.force)
