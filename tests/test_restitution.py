@@ -53,10 +53,12 @@ def test_meshed_sphere_rebounds_at_the_input_restitution(device, e):
     restitution times its arrival speed (Chung & Ooi test 3)."""
     r = floor_impact(velocity=(0.0, 0.0, -1.0), restitution=e, device=device, **SPHERE)
     print(f"e = {e}: measured {r.restitution:.4f}")
-    # one flat block follows the law to 2e-3; the lattice of this sphere keeps 0.4% of the speed
-    # as vibration even when elastic (e = 1 rebounds at 0.9964); the old block-mass dashpot gave
-    # 0.80 for an input of 0.2, so 0.01 separates the two by far
+    # one flat block follows the law to 2e-4; this sphere lands on a vertex a little off its centre
+    # line, so its centre leaves 0.4% below its contact point (e = 1: 0.9964 and 1.0005), and other
+    # meshings and orientations spread the contact point by -0.013 / +0.026 (docs/validation.md);
+    # the old block-mass dashpot gave 0.80 for an input of 0.2, so 0.01 separates the two by far
     assert abs(r.restitution - e) < 0.01
+    assert abs(r.contact_restitution - e) < 0.01
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -16,7 +16,7 @@ def test_block_rebound_follows_the_contact_law(device, e):
     not depend on the spring's shape, so a face contact of constant area gives it too)."""
     measured, steps = block_impact(e, dt_safety=0.05, device=device)
     assert steps > 80  # the contact is resolved in ~100 steps
-    # first order in dt: 0.3015 and 0.8004 at 86-130 steps per contact, 0.32 and 0.81 at 9-12
+    # 0.3001 and 0.8001 at 99-130 steps per contact; 0.31 and 0.81 at 9-12 (dt_safety 0.5)
     np.testing.assert_allclose(measured, e, atol=5e-3)
 
 
