@@ -26,6 +26,8 @@ class Contacts:
       penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`).
     - ``work`` (capacity,) float64 J: work done on the springs of the pair in each slot since it
       closed, the energy that contact holds (see :mod:`granwarp.kernels.block_contact`).
+    - ``normal_spring`` (capacity,) vec2 (J, m): energy stored in the pair's normal spring (the
+      spring's work since the pair touched) and its overlap at the last step; sizes the dashpot.
     - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
 
     The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are
@@ -48,6 +50,7 @@ class Contacts:
         self.history = wp.zeros(cap, dtype=wp.vec3, device=dev)
         self.offset = wp.full(cap, -1.0, dtype=float, device=dev)
         self.work = wp.zeros(cap, dtype=wp.float64, device=dev)
+        self.normal_spring = wp.zeros(cap, dtype=wp.vec2, device=dev)
         #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
         self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
@@ -69,20 +72,24 @@ class Contacts:
         old_capacity = broad.capacity
         total = broad.build(state)
         if broad.capacity != old_capacity:
-            old_history, old_offset, old_work = self.history, self.offset, self.work
+            old_history, old_offset, old_work, old_spring = self.history, self.offset, self.work, self.normal_spring
             self._allocate_slots()
         else:
-            old_history, old_offset, old_work = wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work)
-        launch_remap_history(self.model, old_block, old_start, old_history, old_offset, old_work, broad, self.history, self.offset, self.work)
+            old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
+            old_work, old_spring = wp.clone(self.work), wp.clone(self.normal_spring)
+        launch_remap_history(
+            self.model, old_block, old_start, old_history, old_offset, old_work, old_spring, broad, self.history, self.offset, self.work, self.normal_spring
+        )
         return total
 
     def save(self, into=None):
-        """Copy of the per-slot history, offset and work (for redoing steps); ``into`` reuses arrays."""
+        """Copy of the per-slot history, offset, work and normal spring (for redoing steps); ``into`` reuses arrays."""
         if into is None or len(into[0]) != len(self.history):
-            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work))
+            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work), wp.clone(self.normal_spring))
         wp.copy(into[0], self.history)
         wp.copy(into[1], self.offset)
         wp.copy(into[2], self.work)
+        wp.copy(into[3], self.normal_spring)
         return into
 
     def restore(self, saved):
@@ -90,15 +97,17 @@ class Contacts:
         wp.copy(self.history, saved[0])
         wp.copy(self.offset, saved[1])
         wp.copy(self.work, saved[2])
+        wp.copy(self.normal_spring, saved[3])
 
     @property
     def layout_version(self) -> int:
         """Changes whenever the candidate arrays were reallocated (the capacity grew)."""
         return self.broad.grow_count
 
-    def collide_and_apply(self, model, state_in, state_out, dt: float):
+    def collide_and_apply(self, model, state_in, state_out, dt: float, fragments):
         """Contact loads of all candidate pairs into ``state_in``; spring work into :attr:`work`,
-        friction, dashpot and the work left by opened contacts into ``state_out``."""
+        friction, dashpot and the work left by opened contacts into ``state_out``; ``fragments``: the
+        :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
         self.stats.zero_()
         launch_block_contact(
             model,
@@ -113,6 +122,8 @@ class Contacts:
             self.active_slot,
             self.active_count,
             self.work,
+            fragments,
+            self.normal_spring,
             energy_out=state_out,
         )
         self.broad.launch_motion(state_in)

@@ -42,6 +42,17 @@ class ImpactResult:
         """Normal rebound/arrival speed ratio of the centre of mass."""
         return float(-self.velocity_out[2] / self.velocity_in[2])
 
+    @property
+    def contact_restitution(self) -> float:
+        """Normal rebound/arrival speed ratio of the contact point, for a frictionless impact of a
+        grain that arrives without spin: the floor's impulse ``J = m dV_z`` is vertical, so the
+        grain's spin ``w`` gives the lever ``rho x z = I w / J``, and the contact point leaves at
+        ``V_z + w . (rho x z)``. On a faceted sphere the first contact is a vertex off the centre
+        line: even a rigid elastic one then leaves with ``V_z < |V_z,in|`` (the rest is spin)."""
+        impulse = self.mass * (self.velocity_out[2] - self.velocity_in[2])
+        lever = self.inertia @ self.omega_out / impulse
+        return float((self.velocity_out[2] + self.omega_out @ lever) / -self.velocity_in[2])
+
 
 def grain_motion(model, state):
     """Centre of mass (m), its velocity (m/s), the rigid-body angular velocity (rad/s, from the
@@ -66,11 +77,12 @@ def grain_motion(model, state):
     return X, V, np.linalg.solve(inertia, L), inertia
 
 
-def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0) -> ImpactResult:
+def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None) -> ImpactResult:
     """One unbreakable sphere (``diameter``, ``mesh_size`` m, random orientation from ``seed``)
     arriving at the floor ``z = 0`` with ``velocity`` (m/s, z < 0), no gravity; the contacts have
     ``restitution`` and the floor Coulomb ``friction``; ``floor_stiffness`` Pa/m (None: the
-    material's ``0.1 young / h``). Runs until the floor force has been zero for ``after`` contact
+    material's ``0.1 young / h``); ``dt_safety`` the step as a fraction of the critical one (None:
+    the configuration's default). Runs until the floor force has been zero for ``after`` contact
     durations after the contact (the internal vibration is then sampled over several periods)."""
     from . import config as config_mod
     from .simulation import Simulation, build_grains
@@ -84,6 +96,8 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
         "grains": {"diameter": diameter, "mesh_size": mesh_size, "centers": [[0.0, 0.0, 0.0]], "velocity": velocity.tolist()},
         "output": {"frames": 0},
     }
+    if dt_safety is not None:
+        raw["simulation"]["dt_safety"] = float(dt_safety)
     cfg = config_mod.validate(raw)
     lo = float(build_grains(cfg)[0][:, 2].min())
     gap = 1.0e-3 * mesh_size

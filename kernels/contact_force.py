@@ -1,21 +1,53 @@
-"""Contact law shared by block-wall and block-block contacts.
+"""Contact law shared by block-block and block-wall contacts.
 
-Normal: ``Fn = max(0, kn A d - c v_n)`` with the penalty ``kn`` per unit area (Pa/m), the contact
-area ``A`` (m^2) and overlap ``d`` (m); the viscous coefficient ``c = 2 zeta sqrt(kn A m_eff)`` comes
-from the restitution coefficient ``e`` through ``zeta = -ln e / sqrt(pi^2 + ln^2 e)``.
+Normal: ``Fn = max(0, F_s + c (-v_d))``, the spring ``F_s = kn A d`` with the penalty ``kn`` per unit
+area (Pa/m), the contact area ``A`` (m^2) and overlap ``d`` (m), and a dashpot ``c`` (N s/m) that acts
+on ``v_d`` (m/s), the normal relative velocity of the two *fragments'* rigid-body motions at the
+contact point (the wall's velocity for a wall), not on the touching blocks' own velocities. The
+callers size it with :func:`energy_dashpot`:
+
+    c = chi F_s / v_ref,   v_ref = sqrt(v_d^2 + 2 U / M_eff),
+
+``U`` (J) the elastic energy stored in the normal springs of all the contacts between the two
+fragments (the fragment and the wall), each spring's own work since it touched, and ``M_eff`` (kg)
+the fragment pair's rigid-body effective mass at the contact point. The dashpot force
+``chi F_s |v_d| / v_ref`` is the spring force times ``chi`` times the square root of the kinetic share
+of the contact's normal energy. For a body on any elastic spring ``F_s(d)`` (one block face, a
+faceted grain whose contact area grows with the overlap, several blocks at once) the rebound then
+depends on ``chi`` alone (:func:`granwarp.builder.energy_dashpot_restitution`); ``chi`` comes from
+the input restitution by inverting that (:func:`granwarp.builder.restitution_damping_factor`).
+
+Why the fragment's velocity and mass: a grain lands on one or a few blocks of 1/100 - 1/1000 of its
+mass. A dashpot sized on the block (the previous law, ``2 zeta sqrt(kn A m_block)``) damps the
+grain's rebound little (a 4 cm sphere rebounded at 0.80 - 0.97 for inputs 0.2 - 1.0); one sized on
+the grain but acting on the block's own velocity has ``c dt / m_block = 2 zeta omega dt sqrt(M / m)``,
+which grows with the grain's block count past the explicit limit 2 (fine meshes near the stable
+step), and an implicit one on the block (``c / (1 + c dt / m_block)``) then damps the grain
+``1 + c dt / m_block`` times too little, dependent on dt. The fragment's rigid velocity moves by only
+``c dt / M_eff`` per step: stable at any ``chi``.
+
+Why the energy and not the stiffness: a linear dashpot ``2 zeta sqrt(K M)`` gives its restitution
+only on a linear spring; on the stiffening vertex contact of a faceted grain it rebounded at 0.29 for
+an input of 0.2. With ``v_ref`` the law is a Hunt-Crossley dashpot normalised by the contact's current
+energy instead of the impact speed: no per-contact impact speed to remember, and in a persistent,
+slowly loaded contact (``v_d^2 << 2 U / M``) it is a linear dashpot of damping ratio ``chi / 2``
+(for a linear spring), not a force proportional to the spring's.
 
 Tangential: an incremental spring ``s += v_t dt`` (the history, m) kept per contact, first rotated
 into the current contact plane (length kept), ``Ft = -ks A s``, capped by Coulomb ``|Ft| <= mu Fn``
 (on sliding the spring is shortened to the cap, and the work of the slip is booked as friction
-dissipation).
+dissipation). ``v_t`` is the blocks' own relative velocity.
 
 Energy of the step (J, on the relative velocity at the contact point, so the three add up to the work
 the bodies do against the contact force, ``-F . v_rel dt``): ``friction_work`` (above),
-``dashpot_work`` (the normal force beyond the spring's ``kn A d``, times the approach: ``c v_n^2 dt``,
-or ``kn A d v_n dt`` when the force is cut at zero; never negative) and ``spring_work`` (work done on
-the normal and tangential springs, the friction share taken out; negative while they unload). The
-springs' energy is booked as work, not as ``kn A d^2 / 2``: the area depends on the pose, so that is
-not the energy the law stores (for a vertex on a wall ``A ~ d^2`` and it is twice the work put in).
+``dashpot_work`` (the normal force beyond the spring's ``kn A d``, times the blocks' approach:
+``c v_d v_n dt``, or ``kn A d v_n dt`` when the force is cut at zero; the dashpot pushes on the
+fragments' approach ``v_d``, so a step where the touching block vibrates against its fragment's
+motion can book a little negative work, while a contact's sum over its duration is a loss) and
+``spring_work`` (work done on the normal and tangential springs, the friction share taken out;
+negative while they unload). The springs' energy is booked as work, not as ``kn A d^2 / 2``: the area
+depends on the pose, so that is not the energy the law stores (for a vertex on a wall ``A ~ d^2`` and
+it is twice the work put in).
 """
 
 import warp as wp
@@ -26,7 +58,7 @@ wp.set_module_options({"enable_backward": False})
 @wp.struct
 class ContactLoad:
     """Force on body ``b`` (the one the normal points to), the new tangential history and the
-    energy dissipated by friction in this step (J)."""
+    energy of the step (J): dissipated by friction, taken by the dashpot, done on the springs."""
 
     force: wp.vec3
     tangential: wp.vec3
@@ -47,6 +79,53 @@ def rotate_history(s: wp.vec3, n: wp.vec3):
 
 
 @wp.func
+def rigid_velocity(
+    f: int,
+    point: wp.vec3,
+    center: wp.array(dtype=wp.vec3),
+    velocity: wp.array(dtype=wp.vec3),
+    angular_velocity: wp.array(dtype=wp.vec3),
+):
+    """Velocity (m/s) of the point ``point`` carried by fragment ``f``'s rigid-body motion."""
+    return velocity[f] + wp.cross(angular_velocity[f], point - center[f])
+
+
+@wp.func
+def inverse_point_mass(
+    f: int,
+    point: wp.vec3,
+    normal: wp.vec3,
+    mass: wp.array(dtype=float),
+    center: wp.array(dtype=wp.vec3),
+    inv_inertia: wp.array(dtype=wp.mat33),
+):
+    """``1 / M_eff`` (1/kg) of fragment ``f`` pushed along ``normal`` at ``point``:
+    ``1/M + (rho x n) . I^-1 (rho x n)`` (rigid body)."""
+    rn = wp.cross(point - center[f], normal)
+    return 1.0 / mass[f] + wp.dot(rn, inv_inertia[f] * rn)
+
+
+@wp.func
+def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy: float, inv_mass: float, dt: float):
+    """Dashpot ``c`` (N s/m) of one block contact whose spring pushes with ``spring`` (N), for the
+    damping factor ``chi`` (``factor``), the rigid-body normal relative velocity ``damping_velocity``
+    (m/s), the elastic energy ``energy`` (J) of all the contacts of that fragment pair (or fragment and
+    wall) and their rigid-body inverse effective mass ``inv_mass`` (1/kg):
+    ``c = chi spring / v_ref``, ``v_ref = sqrt(v_d^2 + 2 U / M_eff)``, so the dashpot pushes with
+    ``chi spring |v_d| / v_ref``: ``chi`` times the spring force times the square root of the kinetic
+    share of the contact's normal energy. Capped at ``M_eff / (2 dt)``, so that one step's damping
+    impulse stays below half the approach momentum ``M_eff |v_d|`` (explicitly stable with up to
+    four such contacts on one body): no change for a grain (``c dt / M_eff`` ~ 1e-3) nor for a lone
+    block that takes 30 steps or more over its contact, but a lone block resolving its contact in
+    one or two steps with a large ``chi`` (e = 0.01: 21.7) rebounded at 3.3 times its arrival
+    speed without it."""
+    v_ref = wp.sqrt(damping_velocity * damping_velocity + 2.0 * energy * inv_mass)
+    if v_ref <= 0.0 or factor <= 0.0:
+        return float(0.0)
+    return wp.min(factor * spring / v_ref, 0.5 / (dt * inv_mass))
+
+
+@wp.func
 def contact_law(
     normal: wp.vec3,
     depth: float,
@@ -55,20 +134,24 @@ def contact_law(
     history: wp.vec3,
     normal_stiffness: float,
     shear_stiffness: float,
-    damping_ratio: float,
-    mass_eff: float,
+    damping: float,
+    damping_velocity: float,
     friction: float,
     dt: float,
 ):
     """Penalty contact load on the body the normal points into.
 
-    ``v_rel`` is the velocity of that body's contact point relative to the other's (m/s).
+    ``v_rel`` is the velocity of that body's contact point relative to the other's (m/s);
+    ``damping`` the dashpot ``c`` (N s/m) and ``damping_velocity`` the normal relative velocity it
+    acts on (m/s, negative while approaching: the fragments' rigid-body one).
     """
     out = ContactLoad()
     k_n = normal_stiffness * area
+    spring = k_n * depth
+    f_n = wp.max(spring - damping * damping_velocity, 0.0)
+    # the dashpot's impulse over the step is (f_n - spring) dt (N s): the law never pulls, so it is at
+    # least -spring dt; its work on the blocks' motion is dashpot_work below
     v_n = wp.dot(v_rel, normal)
-    c = 2.0 * damping_ratio * wp.sqrt(k_n * mass_eff)
-    f_n = wp.max(k_n * depth - c * v_n, 0.0)
 
     v_t = v_rel - v_n * normal
     s = rotate_history(history, normal) + v_t * dt
@@ -91,8 +174,7 @@ def contact_law(
     out.force = f_n * normal + f_t
     out.tangential = s
     out.friction_work = work
-    f_spring = k_n * depth
-    out.dashpot_work = (f_spring - f_n) * v_n * dt
-    out.spring_work = -(f_spring * v_n + wp.dot(f_t, v_t)) * dt - work
+    out.dashpot_work = (spring - f_n) * v_n * dt
+    out.spring_work = -(spring * v_n + wp.dot(f_t, v_t)) * dt - work
     return out
 

@@ -5,7 +5,11 @@ the domain and a penalty stiffness ``wall_stiffness`` (Pa/m; a wall softer than 
 a floor of another material, the shear stiffness keeps the material's ks/kn ratio). The plane is the common plane of the tet-wall pair: depth, area (cross-section of the tet
 at mid-depth) and point come from :func:`granwarp.kernels.narrow_phase.tet_halfspace_contact`, the
 force from :func:`granwarp.kernels.contact_force.contact_law`. The tangential history is kept per
-(block, wall) pair and zeroed as soon as the pair separates.
+(block, wall) pair and zeroed as soon as the pair separates. The dashpot acts on the normal velocity
+of the block's fragment's rigid-body motion at the contact point relative to the wall, normalised by
+the fragment's effective mass there and the elastic energy of all its contacts with that wall
+(:class:`granwarp.kernels.fragment_motion.FragmentMotion` gives them; each pair keeps its normal
+spring's energy and last overlap in ``wall_normal_spring``).
 
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
@@ -24,7 +28,7 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .contact_force import contact_law
+from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_halfspace_contact
 
 
@@ -72,9 +76,19 @@ def wall_contact_kernel(
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_tangential_in: wp.array(dtype=wp.vec3),
     wall_contact_work_in: wp.array(dtype=wp.float64),
+    wall_normal_spring_in: wp.array(dtype=wp.vec2),
+    # fragments (FragmentMotion of this step)
+    block_fragment: wp.array(dtype=wp.int32),
+    frag_mass: wp.array(dtype=float),
+    frag_center: wp.array(dtype=wp.vec3),
+    frag_velocity: wp.array(dtype=wp.vec3),
+    frag_angular_velocity: wp.array(dtype=wp.vec3),
+    frag_inv_inertia: wp.array(dtype=wp.mat33),
+    frag_wall_energy: wp.array(dtype=float),
     # outputs
     wall_tangential_out: wp.array(dtype=wp.vec3),
     wall_contact_work_out: wp.array(dtype=wp.float64),
+    wall_normal_spring_out: wp.array(dtype=wp.vec2),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     wall_force: wp.array(dtype=wp.vec3),
@@ -89,7 +103,7 @@ def wall_contact_kernel(
     radius = block_radius[i]
     v = block_velocity[i]
     w = block_angular_velocity[i]
-    mass = 1.0 / block_inv_mass[i]
+    f = block_fragment[i]
     dashpot = float(0.0)
     left = wp.float64(0.0)
     for k in range(wall_count):
@@ -98,6 +112,7 @@ def wall_contact_kernel(
         p = wp.vec3(wall_position[k])
         if wp.dot(x - p, n) > radius:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            wall_normal_spring_out[slot] = wp.vec2(0.0)
             left += wall_contact_work_in[slot]
             wall_contact_work_out[slot] = wp.float64(0.0)
             continue
@@ -105,11 +120,23 @@ def wall_contact_kernel(
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
             wall_tangential_out[slot] = wp.vec3(0.0)
+            wall_normal_spring_out[slot] = wp.vec2(0.0)
             left += wall_contact_work_in[slot]
             wall_contact_work_out[slot] = wp.float64(0.0)
             continue
         arm = cp.point - x
         v_rel = v + wp.cross(w, arm) - wall_velocity[k]
+        # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
+        v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+        inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
+        spring = wall_stiffness[k] * cp.area * cp.depth
+        # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
+        # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
+        # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
+        stored = wall_normal_spring_in[slot]
+        stored_step = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
+        energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
+        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
         load = contact_law(
             n,
             cp.depth,
@@ -118,12 +145,13 @@ def wall_contact_kernel(
             wall_tangential_in[slot],
             wall_stiffness[k],
             shear_ratio * wall_stiffness[k],
-            damping_ratio,
-            mass,
+            c,
+            v_damp,
             wall_friction[k],
             dt,
         )
         wall_tangential_out[slot] = load.tangential
+        wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
         wp.atomic_add(block_force, i, load.force)
         wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
         wp.atomic_add(wall_force, k, -load.force)
@@ -143,8 +171,9 @@ def wall_contact_kernel(
         block_energy_contact_loss[i] = block_energy_contact_loss[i] + left
 
 
-def launch_wall_contact(model, state_in, state_out, control, dt):
-    """Block-wall contact loads into ``state_in``; new tangential history into ``state_out``."""
+def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
+    """Block-wall contact loads into ``state_in``; new tangential history into ``state_out``;
+    ``fragments``: the :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
     if model.block_count == 0 or model.wall_count == 0:
         return
     wp.launch(
@@ -174,10 +203,19 @@ def launch_wall_contact(model, state_in, state_out, control, dt):
             control.wall_velocity,
             state_in.wall_tangential,
             state_in.wall_contact_work,
+            state_in.wall_normal_spring,
+            fragments.label,
+            fragments.mass,
+            fragments.center,
+            fragments.velocity,
+            fragments.angular_velocity,
+            fragments.inv_inertia,
+            fragments.wall_energy,
         ],
         outputs=[
             state_out.wall_tangential,
             state_out.wall_contact_work,
+            state_out.wall_normal_spring,
             state_in.block_force,
             state_in.block_torque,
             state_in.wall_force,
