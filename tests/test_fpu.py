@@ -15,12 +15,12 @@ def test_flush_subnormals_zeroes_subnormal_results_and_restores():
     """Set FTZ/DAZ and check that a product below the float32 normal range becomes zero, then clear
     them and check that gradual underflow is back."""
     was = subnormals_flushed()
-    tiny = np.float32(1e-38)  # normal (the smallest normal float32 is 1.18e-38)
+    tiny = np.float32(1e-37)  # normal (the smallest normal float32 is 1.18e-38)
     try:
         assert flush_subnormals(True) and subnormals_flushed()
-        assert tiny * np.float32(0.01) == 0.0
+        assert tiny * np.float32(1e-3) == 0.0  # 1e-40 is subnormal: flushed
         assert flush_subnormals(False) and not subnormals_flushed()
-        assert tiny * np.float32(0.01) > 0.0  # 1e-40, a subnormal
+        assert tiny * np.float32(1e-3) > 0.0  # 1e-40, a subnormal
     finally:
         flush_subnormals(was)
 
