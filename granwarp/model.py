@@ -137,36 +137,6 @@ class State:
         self.wall_contact_work = wp.zeros(n * model.wall_count, dtype=wp.float64, device=device)
         self.wall_work = wp.zeros(model.wall_count, dtype=wp.float64, device=device)
 
-    #: names of the arrays that make up the complete state (checkpoints save exactly these)
-    array_names = (
-        "block_displacement",
-        "block_orientation",
-        "block_velocity",
-        "block_angular_velocity",
-        "block_angular_momentum",
-        "block_force",
-        "block_torque",
-        "beam_intact",
-        "wall_position",
-        "wall_force",
-        "wall_tangential",
-        "wall_normal_spring",
-        "measure_force",
-        "energy_broken",
-        "energy_friction",
-        "step_counter",
-        "plate_peak_force",
-        "plate_work",
-        "stop_step",
-        "block_energy_damping",
-        "block_work_damping_reference",
-        "beam_energy_damping",
-        "block_energy_dashpot",
-        "block_energy_contact_loss",
-        "wall_contact_work",
-        "wall_work",
-    )
-
     #: per-run scalars and energy accumulators that a step carries over from ``state_in`` when
     #: ``state_out`` is another State
     carried_names = (
@@ -183,6 +153,25 @@ class State:
         "block_energy_contact_loss",
         "wall_work",
     )
+
+    #: names of the arrays that make up the complete state (checkpoints save exactly these): the
+    #: per-step arrays, then everything carried
+    array_names = (
+        "block_displacement",
+        "block_orientation",
+        "block_velocity",
+        "block_angular_velocity",
+        "block_angular_momentum",
+        "block_force",
+        "block_torque",
+        "beam_intact",
+        "wall_position",
+        "wall_force",
+        "wall_tangential",
+        "wall_normal_spring",
+        "measure_force",
+        "wall_contact_work",
+    ) + carried_names
 
     def set_velocities(self, model: Model, velocity, angular_velocity):
         """Set block velocities (N,3) m/s and angular velocities (N,3) rad/s (world frame) from numpy,

@@ -159,7 +159,11 @@ def deposit_spheres(
     centers = spheres["x"].numpy().astype(np.float64)
     if not np.all(np.isfinite(centers)):
         raise ConfigError("the deposit blew up (non-finite positions); check the container and packing.diameters")
-    return centers, {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt}
+    # deepest penetration of a sphere into the base or a side wall (m): what the deposit's spring left
+    pressed = np.concatenate([r[:, None] - (centers - lo), (r[:, None] - (hi - centers))[:, :2]], axis=1)
+    info = {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt,
+            "max_wall_overlap": float(max(0.0, pressed.max()))}
+    return centers, info
 
 
 def _vertical_gap_down(points_top, tris_bottom):

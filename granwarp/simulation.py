@@ -214,8 +214,11 @@ def build_model(cfg: dict, device: str):
             builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
     if box is not None:
         lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
-        # a deposit leaves grains pressed up to 1e-3 of their diameter into the walls (its spring)
-        tol = 5e-3 * float(np.max(layout["diameters"]))  # deep beds press the bottom grains further (700 grains: 2.3e-3 d)
+        # round-off of given centers, or what a deposit's spring left pressed into the walls (about
+        # 1e-3 d, more at the bottom of a deep bed: 2.3e-3 d for 700 grains on an H100)
+        tol = 2e-3 * float(np.max(layout["diameters"]))
+        if layout["deposit"] is not None:
+            tol = max(tol, 1.01 * layout["deposit"]["max_wall_overlap"])
         outside = np.any(points < lo - tol, axis=1) | np.any(points[:, :2] > hi[:2] + tol, axis=1)
         if outside.any():
             p = points[np.argmax(outside)]

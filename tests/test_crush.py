@@ -82,6 +82,10 @@ def test_deposit_settles_inside_without_overlap():
     touching = (centers[:, 2] - r < 1e-3 * d) | (gap.min(axis=1) < 1e-3 * d)
     assert touching.all()
     assert info["kinetic_ratio"] < 1e-4
+    # the reported deepest wall penetration is the one of these centers (base and four sides)
+    pressed = max((r - (centers[:, 2] - lo[2])).max(), (r[:, None] - centers[:, :2]).max(),
+                  (r - (hi[0] - centers[:, 0])).max(), (r - (hi[1] - centers[:, 1])).max(), 0.0)
+    np.testing.assert_allclose(info["max_wall_overlap"], pressed, rtol=1e-12)
     again, _ = deposit_spheres(d, lo, hi, density=2400.0, seed=5)
     np.testing.assert_array_equal(again, centers)
     other, _ = deposit_spheres(d, lo, hi, density=2400.0, seed=6)
