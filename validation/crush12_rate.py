@@ -1,7 +1,13 @@
 """Rate study of crush12: the plate load at 20/40/60/80% of the final displacement for runs at
-different plate speeds and mass scalings (histories in docs/data/crush12/), and the picture
-docs/images/crush12_rate.png. Usage: python validation/crush12_rate.py"""
+different plate speeds (histories in docs/data/crush12/), the change from the faster run of each
+pair against the issue's 10% criterion, and the picture docs/images/crush12_rate.png.
 
+The load "at" a displacement is the mean of the history rows within +-0.5 mm of it (5 rows at
+0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
+of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old]
+(``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping)."""
+
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +15,20 @@ import numpy as np
 import granwarp as gw
 
 ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "data" / "crush12"
+#: calibrated beams, damping about the compression field (the example as it is), H100, session 4
 RUNS = {
+    "S = 100, v = 0.5 m/s": "history_cal_v0.5_S100.csv",
+    "S = 100, v = 0.25 m/s": "history_cal_v0.25_S100.csv",
+}
+#: session 2: uncalibrated 3 MPa beams, damping of the absolute velocity
+RUNS_OLD = {
     "S = 100, v = 0.5 m/s": "history_v0.5_S100.csv",
     "S = 100, v = 0.25 m/s": "history_v0.25_S100.csv",
     "S = 1e4, v = 0.05 m/s": "history_v0.05_S1e4.csv",
 }
+FRACTIONS = (0.2, 0.4, 0.6, 0.8)
+TOLERANCE = 0.10  # the issue's criterion: halving the speed changes the load by less than 10%
 
 
 def window_mean(h, x, key, half=0.5e-3):
@@ -23,30 +38,53 @@ def window_mean(h, x, key, half=0.5e-3):
     return float(h[key][sel].mean())
 
 
-def main():
+def table(runs):
+    """Print the loads and return ``{fraction: relative change of the second run from the first}``."""
+    hist = {k: gw.read_history(DATA / f) for k, f in runs.items()}
+    final = min(h["plate_displacement"][-1] for h in hist.values())
+    print(f"final displacement (smallest of the runs): {final * 1e3:.1f} mm")
+    print("fraction  displacement_mm  " + "  ".join(f"[{k}] plate_kN support_kN" for k in hist) + "  change")
+    names = list(hist)
+    change = {}
+    for frac in FRACTIONS:
+        x = frac * final
+        cells, plate = [], []
+        for h in hist.values():
+            support = window_mean(h, x, "base_force") + window_mean(h, x, "side_force")
+            plate.append(window_mean(h, x, "plate_force"))
+            cells.append(f"{plate[-1] / 1e3:8.2f} {support / 1e3:8.2f}")
+        change[frac] = plate[1] / plate[0] - 1.0
+        verdict = "pass" if frac > 0.6 or abs(change[frac]) < TOLERANCE else "FAIL"
+        if frac > 0.6:
+            verdict = "(not in the criterion)"
+        print(f"{frac:8.0%}  {x * 1e3:15.1f}  " + "  ".join(cells) + f"  {change[frac]:+.1%} {verdict}")
+    print("displacement at 50 kN: " + ", ".join(f"{k}: {h['plate_displacement'][-1] * 1e3:.1f} mm" for k, h in hist.items()))
+    print(f"criterion ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
+          + ("passes" if all(abs(change[f]) < TOLERANCE for f in FRACTIONS[:3]) else "fails"))
+    return hist, change
+
+
+def main(argv=None):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    hist = {k: gw.read_history(ROOT / "docs" / "data" / "crush12" / f) for k, f in RUNS.items()}
-    final = min(h["plate_displacement"][-1] for h in hist.values())
-    print("fraction  displacement_mm  " + "  ".join(f"[{k}] plate_kN support_kN" for k in hist))
-    for frac in (0.2, 0.4, 0.6, 0.8):
-        x = frac * final
-        cells = []
-        for h in hist.values():
-            support = window_mean(h, x, "base_force") + window_mean(h, x, "side_force")
-            cells.append(f"{window_mean(h, x, 'plate_force') / 1e3:8.2f} {support / 1e3:8.2f}")
-        print(f"{frac:8.0%}  {x * 1e3:15.1f}  " + "  ".join(cells))
+    old = "--old" in (sys.argv[1:] if argv is None else argv)
+    hist, _ = table(RUNS_OLD if old else RUNS)
+    if old:
+        return
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for k, (name, h) in enumerate(hist.items()):
         ax.plot(h["plate_displacement"] * 1e3, h["plate_force"] * 1e-3, color=f"C{k}", lw=1.2, label=f"plate, {name}")
         ax.plot(h["plate_displacement"] * 1e3, (h["base_force"] + h["side_force"]) * 1e-3, color=f"C{k}", lw=0.8, ls="--",
                 label=f"base + side walls, {name}")
+    final = min(h["plate_displacement"][-1] for h in hist.values())
+    for frac in FRACTIONS[:3]:
+        ax.axvline(frac * final * 1e3, color="0.6", lw=0.6, ls=":")
     ax.set_xlabel("plate displacement (mm)")
     ax.set_ylabel("force (kN)")
-    ax.set_title("crush12: load against plate travel at three loading rates")
+    ax.set_title("crush12 (calibrated beams): load against plate travel at two plate speeds")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
