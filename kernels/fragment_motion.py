@@ -22,8 +22,11 @@ step, while the fragment's velocity moves by only ``c dt / M`` per step.
 
 Moments are taken about the fragment's root block (offsets of a few block sizes, exact in float32)
 and shifted to the centre of mass; two launches, one atomic pass over the blocks (19 scalar adds
-each) and one pass over the roots, which also zeroes the sums for the next step. No allocation, no
-host read: capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its
+each) and one pass over the roots. The sums accumulate in the output arrays themselves (mass in
+``mass``, first moment in ``center``, momentum in ``velocity``, angular momentum in
+``angular_velocity``, inertia about the root in ``inv_inertia``), and the roots' pass turns each
+root's sums into its outputs in place: the update clears the five arrays first (memsets), and no
+second set of accumulators is held (76 B per block less). No allocation, no host read: capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its
 arguments in Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 """
 
@@ -46,7 +49,7 @@ def fragment_accumulate_kernel(
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_momentum: wp.array(dtype=wp.vec3),
     wall_normal_spring: wp.array(dtype=wp.vec2),
-    # outputs (all zero on entry)
+    # outputs (all zero on entry): the sums, in the arrays that the roots' pass turns into the motion
     mass_sum: wp.array(dtype=float),
     moment: wp.array(dtype=wp.vec3),
     momentum: wp.array(dtype=wp.vec3),
@@ -83,40 +86,31 @@ def fragment_finalize_kernel(
     block_rest_position: wp.array(dtype=wp.vec3),
     block_fragment: wp.array(dtype=wp.int32),
     block_displacement: wp.array(dtype=wp.vec3),
-    mass_sum: wp.array(dtype=float),
-    moment: wp.array(dtype=wp.vec3),
-    momentum: wp.array(dtype=wp.vec3),
-    angular_momentum: wp.array(dtype=wp.vec3),
-    inertia: wp.array(dtype=wp.mat33),
-    # outputs
+    # sums in, motion out (in place, root slots only)
     mass: wp.array(dtype=float),
     center: wp.array(dtype=wp.vec3),
     velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
     inv_inertia: wp.array(dtype=wp.mat33),
 ):
-    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads);
-    the root's sums are zeroed for the next step (only roots are ever summed into)."""
+    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads),
+    from the sums that :func:`fragment_accumulate_kernel` left in the same slots: mass, first moment
+    about the root (in ``center``), momentum (in ``velocity``), angular momentum about the root (in
+    ``angular_velocity``) and inertia about the root (in ``inv_inertia``)."""
     f = wp.tid()
     if block_fragment[f] != f:
         return
-    M = mass_sum[f]
-    d = moment[f] / M
-    P = momentum[f]
+    M = mass[f]
+    d = center[f] / M
+    P = velocity[f]
     eye = wp.identity(n=3, dtype=float)
-    inertia_center = inertia[f] - M * (wp.dot(d, d) * eye - wp.outer(d, d))
-    L_center = angular_momentum[f] - wp.cross(d, P)
+    inertia_center = inv_inertia[f] - M * (wp.dot(d, d) * eye - wp.outer(d, d))
+    L_center = angular_velocity[f] - wp.cross(d, P)
     inv = wp.inverse(inertia_center)
     center[f] = (block_rest_position[f] + block_displacement[f]) + d
     velocity[f] = P / M
     angular_velocity[f] = inv * L_center
     inv_inertia[f] = inv
-    mass[f] = M
-    mass_sum[f] = 0.0
-    moment[f] = wp.vec3(0.0)
-    momentum[f] = wp.vec3(0.0)
-    angular_momentum[f] = wp.vec3(0.0)
-    inertia[f] = wp.mat33(0.0)
 
 
 class FragmentMotion:
@@ -126,11 +120,6 @@ class FragmentMotion:
         n = max(model.block_count, 1)
         dev = model.device
         self.mass = wp.zeros(n, dtype=float, device=dev)
-        self.mass_sum = wp.zeros(n, dtype=float, device=dev)
-        self.moment = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.angular_momentum = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
         self.center = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -148,8 +137,9 @@ class FragmentMotion:
         self.label = label
         if model.block_count == 0:
             return
-        self.wall_energy.zero_()
-        self.contact_energy.zero_()
+        # the sums accumulate in the outputs (see the module docstring)
+        for a in (self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy, self.contact_energy):
+            a.zero_()
         # the recorded launches hold this state's and labels' arrays (kept alive by the reference)
         if self._key is None or self._key[0] is not state or self._key[1] is not label:
             self._launches = self._record(model, state, label)
@@ -173,7 +163,7 @@ class FragmentMotion:
                 state.block_angular_momentum,
                 state.wall_normal_spring,
             ],
-            outputs=[self.mass_sum, self.moment, self.momentum, self.angular_momentum, self.inertia, self.wall_energy],
+            outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy],
             device=model.device,
             record_cmd=True,
         )
@@ -184,11 +174,6 @@ class FragmentMotion:
                 model.block_rest_position,
                 label,
                 state.block_displacement,
-                self.mass_sum,
-                self.moment,
-                self.momentum,
-                self.angular_momentum,
-                self.inertia,
             ],
             outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia],
             device=model.device,
