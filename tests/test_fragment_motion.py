@@ -1,0 +1,76 @@
+"""Rigid-body motion of fragments (kernels/fragment_motion.py) against a float64 numpy oracle."""
+
+import numpy as np
+import pytest
+import warp as wp
+from helpers import DEVICES, quat_axis_angle
+
+from granwarp.builder import Material, ModelBuilder
+from granwarp.kernels.fragment_motion import FragmentMotion
+from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix
+
+
+def oracle(model, state, label):
+    """Mass, centre, velocity, angular velocity and inverse inertia about the centre of every
+    fragment root, in float64 from the block state: sums of m, m x, m v, the orbital and spin
+    angular momenta, and the parallel-axis inertia."""
+    m = model.host["block_mass"] * model.mass_scaling
+    x = model.block_rest_position.numpy().astype(float) + state.block_displacement.numpy().astype(float)
+    v = state.block_velocity.numpy().astype(float)
+    R = quat_to_matrix(state.block_orientation.numpy().astype(float))
+    I_world = np.einsum("nij,njk,nlk->nil", R, model.host["block_inertia"] * model.mass_scaling, R)
+    spin = state.block_angular_momentum.numpy().astype(float)
+    out = {}
+    for f in np.unique(label):
+        sel = label == f
+        M = m[sel].sum()
+        c = (m[sel, None] * x[sel]).sum(0) / M
+        V = (m[sel, None] * v[sel]).sum(0) / M
+        r = x[sel] - c
+        L = (m[sel, None] * np.cross(r, v[sel] - V)).sum(0) + spin[sel].sum(0)
+        I = I_world[sel].sum(0) + np.einsum("n,nij->ij", m[sel], np.einsum("n,ij->nij", (r * r).sum(1), np.eye(3)) - np.einsum("ni,nj->nij", r, r))
+        out[f] = (M, c, V, np.linalg.solve(I, L), np.linalg.inv(I))
+    return out
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_fragment_motion_matches_the_rigid_body_sums(device):
+    """Check that every fragment's mass, centre of mass, velocity, angular velocity and inverse
+    inertia equal the float64 sums over its blocks, for two rotated, moving grains split into three
+    fragments, with random block velocities and spins, twice in a row (the sums are cleared)."""
+    template = mesh_sphere(0.02, 0.008)
+    q0 = quat_axis_angle([1.0, 2.0, 3.0], 0.7)
+    points, tets, grain = instance_grains(template, [[0.0, 0.0, 0.03], [0.05, 0.01, 0.03]], [1.0, 1.0], [q0, [0, 0, 0, 1.0]])
+    b = ModelBuilder(Material())
+    b.mass_scaling = 100.0
+    b.add_grains(points, tets, grain)
+    model = b.finalize(device)
+    state = model.state()
+    n = model.block_count
+    rng = np.random.default_rng(3)
+    # move and turn every block a little (not rigidly): the oracle reads the same state
+    state.block_displacement.assign((rng.normal(size=(n, 3)) * 1e-4).astype(np.float32))
+    quats = np.array([quat_axis_angle(a, t) for a, t in zip(rng.normal(size=(n, 3)), rng.uniform(0, 3, n))])
+    state.block_orientation.assign(quats.astype(np.float32))
+    state.set_velocities(model, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 50.0)
+    # fragments: grain 0 cut by the plane x = 0 into two, grain 1 whole; label = smallest block index
+    grain_of = model.host["block_grain"]
+    x = model.block_rest_position.numpy()
+    part = np.where(grain_of == 0, (x[:, 0] > 0.0).astype(int), 2)
+    label = np.empty(n, dtype=np.int32)
+    for p in range(3):
+        label[part == p] = np.flatnonzero(part == p).min()
+    label_wp = wp.array(label, dtype=wp.int32, device=device)
+    fm = FragmentMotion(model)
+    expect = oracle(model, state, label)
+    assert len(expect) == 3
+    for _ in range(2):
+        fm.update(model, state, label_wp)
+        got = [a.numpy() for a in (fm.mass, fm.center, fm.velocity, fm.angular_velocity, fm.inv_inertia)]
+        for f, (M, c, V, w, inv) in expect.items():
+            # float32 sums over ~100 blocks: 1e-5 relative; the centre to 1e-6 of the grain size
+            np.testing.assert_allclose(got[0][f], M, rtol=1e-5)
+            np.testing.assert_allclose(got[1][f], c, atol=2e-8)
+            np.testing.assert_allclose(got[2][f], V, atol=1e-5)
+            np.testing.assert_allclose(got[3][f], w, rtol=1e-3, atol=1e-3 * np.linalg.norm(w))
+            np.testing.assert_allclose(got[4][f], inv, rtol=1e-3, atol=1e-3 * np.abs(inv).max())
