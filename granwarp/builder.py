@@ -134,6 +134,10 @@ def restitution_damping_factor(e: float) -> float:
     return float(0.5 * (lo + hi))
 
 
+#: walls of one model at most: ``State.block_wall_mask`` keeps one bit per wall in an int32
+MAX_WALLS = 31
+
+
 @dataclass
 class _Wall:
     point: np.ndarray
@@ -284,6 +288,8 @@ class ModelBuilder:
         kn = mat.contact_stiffness if mat.contact_stiffness is not None else 0.1 * mat.young / h_block
         ks_ratio = mat.shear_stiffness_ratio if mat.shear_stiffness_ratio is not None else 1.0 / (2.0 * (1.0 + mat.poisson))
 
+        if len(self.walls) > MAX_WALLS:
+            raise ConfigError(f"{len(self.walls)} walls (container, plate and [[walls]] together): at most {MAX_WALLS}; merge or drop some")
         model = Model()
         model.device = wp.get_device(device)
         model.block_count = len(tets)

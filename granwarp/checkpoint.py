@@ -53,7 +53,7 @@ from .output import atomic_write_bytes, atomic_write_text
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 4  # 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
+FORMAT_VERSION = 5  # 5: block_wall_mask (the block-wall pairs in contact); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's

@@ -75,6 +75,9 @@ class State:
       - ``wall_position`` (W,) vec3d m: a point of each wall plane (the plate moves), in float64
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
+      - ``block_wall_mask`` (N,) int32: bit ``k`` set while block ``i`` is in contact with wall ``k``
+        (its pair slots hold a history); a pair whose bit is clear has zero slots, so the wall stage
+        and the fragment sums skip the far pairs of a block without touching their slots.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
       - ``wall_normal_spring`` (N W,) vec2 (J, m): energy stored in the normal spring of each
         block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``)
@@ -120,6 +123,7 @@ class State:
         wall_point = model.host.get("wall_point", np.zeros((0, 3)))
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
+        self.block_wall_mask = wp.zeros(n, dtype=wp.int32, device=device)
         self.wall_tangential = wp.zeros(n * model.wall_count, dtype=wp.vec3, device=device)
         self.wall_normal_spring = wp.zeros(n * model.wall_count, dtype=wp.vec2, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
@@ -167,6 +171,7 @@ class State:
         "beam_intact",
         "wall_position",
         "wall_force",
+        "block_wall_mask",
         "wall_tangential",
         "wall_normal_spring",
         "measure_force",

@@ -48,6 +48,7 @@ def fragment_accumulate_kernel(
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_momentum: wp.array(dtype=wp.vec3),
+    block_wall_mask: wp.array(dtype=wp.int32),
     wall_normal_spring: wp.array(dtype=wp.vec2),
     # outputs (all zero on entry): the sums, in the arrays that the roots' pass turns into the motion
     mass_sum: wp.array(dtype=float),
@@ -75,10 +76,13 @@ def fragment_accumulate_kernel(
     eye = wp.identity(n=3, dtype=float)
     wp.atomic_add(inertia, f, inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)))
 
-    for k in range(wall_count):
-        energy = wall_normal_spring[i * wall_count + k][0]
-        if energy > 0.0:
-            wp.atomic_add(frag_wall_energy, f * wall_count + k, energy)
+    mask = block_wall_mask[i]
+    if mask != 0:
+        for k in range(wall_count):
+            if (mask >> k) & 1 != 0:
+                energy = wall_normal_spring[i * wall_count + k][0]
+                if energy > 0.0:
+                    wp.atomic_add(frag_wall_energy, f * wall_count + k, energy)
 
 
 @wp.kernel
@@ -161,6 +165,7 @@ class FragmentMotion:
                 state.block_orientation,
                 state.block_velocity,
                 state.block_angular_momentum,
+                state.block_wall_mask,
                 state.wall_normal_spring,
             ],
             outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy],

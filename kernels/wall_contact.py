@@ -11,6 +11,13 @@ the fragment's effective mass there and the elastic energy of all its contacts w
 (:class:`granwarp.kernels.fragment_motion.FragmentMotion` gives them; each pair keeps its normal
 spring's energy and last overlap in ``wall_normal_spring``).
 
+Far pairs cost almost nothing: ``block_wall_mask`` has bit ``k`` set while the block touches wall
+``k``, and a pair whose bit is clear has zero slots. When the step runs in place (``state_in`` is
+``state_out``, as :class:`granwarp.Simulation` steps) a block that is beyond its bounding radius from
+a wall and was not touching it reads nothing of that pair and writes nothing; with two states every
+slot is written (the out state's slots may be stale). Only the blocks near a wall, a small part of a
+large bed, then move their pair slots each step.
+
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
 measuring circle.
@@ -49,6 +56,29 @@ def block_vertices(x: wp.vec3, q: wp.quat, block_rest_vertices: wp.array(dtype=w
     )
 
 
+@wp.func
+def open_pair(
+    had: int,
+    in_place: int,
+    slot: int,
+    wall_contact_work_in: wp.array(dtype=wp.float64),
+    wall_tangential_out: wp.array(dtype=wp.vec3),
+    wall_normal_spring_out: wp.array(dtype=wp.vec2),
+    wall_contact_work_out: wp.array(dtype=wp.float64),
+):
+    """A block-wall pair that is open this step: clear its slots (nothing to do when they are zero
+    already, ``had == 0``, and the step runs in place) and return the work its springs still held
+    (J), which the contact law loses."""
+    left = wp.float64(0.0)
+    if had != 0:
+        left = wall_contact_work_in[slot]
+    if had != 0 or in_place == 0:
+        wall_tangential_out[slot] = wp.vec3(0.0)
+        wall_normal_spring_out[slot] = wp.vec2(0.0)
+        wall_contact_work_out[slot] = wp.float64(0.0)
+    return left
+
+
 @wp.kernel
 def wall_contact_kernel(
     # model
@@ -67,6 +97,7 @@ def wall_contact_kernel(
     measure_radius: wp.array(dtype=float),
     measure_count: int,
     dt: float,
+    in_place: int,
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -74,6 +105,7 @@ def wall_contact_kernel(
     block_angular_velocity: wp.array(dtype=wp.vec3),
     wall_position: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
+    wall_mask_in: wp.array(dtype=wp.int32),
     wall_tangential_in: wp.array(dtype=wp.vec3),
     wall_contact_work_in: wp.array(dtype=wp.float64),
     wall_normal_spring_in: wp.array(dtype=wp.vec2),
@@ -86,6 +118,7 @@ def wall_contact_kernel(
     frag_inv_inertia: wp.array(dtype=wp.mat33),
     frag_wall_energy: wp.array(dtype=float),
     # outputs
+    wall_mask_out: wp.array(dtype=wp.int32),
     wall_tangential_out: wp.array(dtype=wp.vec3),
     wall_contact_work_out: wp.array(dtype=wp.float64),
     wall_normal_spring_out: wp.array(dtype=wp.vec2),
@@ -99,31 +132,29 @@ def wall_contact_kernel(
 ):
     i = wp.tid()
     x = block_rest_position[i] + block_displacement[i]
-    q = block_orientation[i]
     radius = block_radius[i]
-    v = block_velocity[i]
-    w = block_angular_velocity[i]
-    f = block_fragment[i]
+    mask_in = wall_mask_in[i]
+    mask = int(0)
     dashpot = float(0.0)
     left = wp.float64(0.0)
     for k in range(wall_count):
         slot = i * wall_count + k
         n = wall_normal[k]
         p = wp.vec3(wall_position[k])
+        had = (mask_in >> k) & 1
         if wp.dot(x - p, n) > radius:
-            wall_tangential_out[slot] = wp.vec3(0.0)
-            wall_normal_spring_out[slot] = wp.vec2(0.0)
-            left += wall_contact_work_in[slot]
-            wall_contact_work_out[slot] = wp.float64(0.0)
+            left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
             continue
+        q = block_orientation[i]
         v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
         cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
         if cp.depth <= 0.0 or cp.area <= 0.0:
-            wall_tangential_out[slot] = wp.vec3(0.0)
-            wall_normal_spring_out[slot] = wp.vec2(0.0)
-            left += wall_contact_work_in[slot]
-            wall_contact_work_out[slot] = wp.float64(0.0)
+            left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
             continue
+        mask = mask | (1 << k)
+        v = block_velocity[i]
+        w = block_angular_velocity[i]
+        f = block_fragment[i]
         arm = cp.point - x
         v_rel = v + wp.cross(w, arm) - wall_velocity[k]
         # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
@@ -165,6 +196,8 @@ def wall_contact_kernel(
                 offset = offset - wp.dot(offset, n) * n
                 if wp.length(offset) <= measure_radius[m]:
                     wp.atomic_add(measure_force, m, wp.dot(load.force, n))
+    if mask != mask_in or in_place == 0:
+        wall_mask_out[i] = mask
     if dashpot != 0.0:
         block_energy_dashpot[i] = block_energy_dashpot[i] + wp.float64(dashpot)
     if left != wp.float64(0.0):
@@ -195,12 +228,14 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             model.measure_radius,
             model.measure_count,
             float(dt),
+            int(state_in is state_out),
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,
             state_in.block_angular_velocity,
             state_in.wall_position,
             control.wall_velocity,
+            state_in.block_wall_mask,
             state_in.wall_tangential,
             state_in.wall_contact_work,
             state_in.wall_normal_spring,
@@ -213,6 +248,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             fragments.wall_energy,
         ],
         outputs=[
+            state_out.block_wall_mask,
             state_out.wall_tangential,
             state_out.wall_contact_work,
             state_out.wall_normal_spring,
