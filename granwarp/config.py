@@ -217,6 +217,7 @@ SCHEMA = {
         "axis": (choice("x", "y", "z"), "z"),
         "position": (optional(number), "auto"),
         "velocity": (positive, _REQUIRED),
+        "ramp_time": (non_negative, 0.0),
         "stop_force": (optional(positive), None),
         "stop_displacement": (optional(positive), None),
         "friction": (non_negative, 0.5),

@@ -41,6 +41,8 @@ class PlateRig:
         self.up = np.zeros(3)
         self.up[axis] = 1.0
         self.speed = float(plate["velocity"])
+        #: s: the plate's speed rises linearly from 0 to ``speed`` over this time (0: full speed at once)
+        self.ramp_time = float(plate.get("ramp_time", 0.0) or 0.0)
         self.start = float(h["wall_point"][model.plate_wall][axis])
         box = cfg["container"]
         rest = h["points"]
@@ -67,9 +69,20 @@ class PlateRig:
         cols += [f"force_{name}" for name in self.mp_names]
         return cols
 
+    def speed_at(self, t: float) -> float:
+        """Plate speed (m/s) at time ``t`` (s): linear from 0 over ``ramp_time``, then ``speed``."""
+        if self.ramp_time <= 0.0 or t >= self.ramp_time:
+            return self.speed
+        return self.speed * max(t, 0.0) / self.ramp_time
+
     def steps_to_travel(self, distance: float, dt: float) -> int:
-        """Steps the plate needs to travel ``distance`` (m) at its speed."""
-        return int(math.ceil(distance / (self.speed * dt) - 1e-9))
+        """Steps the plate needs to travel ``distance`` (m) from the start, the ramp included."""
+        ramp_travel = 0.5 * self.speed * self.ramp_time
+        if distance >= ramp_travel:
+            t = (distance - ramp_travel) / self.speed + self.ramp_time
+        else:
+            t = math.sqrt(2.0 * distance * self.ramp_time / self.speed)
+        return int(math.ceil(t / dt - 1e-9))
 
     def inertial_number(self, plate_force: float, plate_position: float) -> float:
         height = plate_position - self.bottom

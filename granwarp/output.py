@@ -103,10 +103,12 @@ def _fmt(v):
 
 
 def read_history(path) -> dict:
-    """Read a history.csv into a dict of float numpy arrays keyed by column."""
+    """Read a history.csv into a dict of float numpy arrays keyed by column (an empty cell, such as
+    the contact columns of a run without block contact, reads as NaN)."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
     header, body = rows[0], rows[1:]
+    body = [[cell if cell != "" else "nan" for cell in row] for row in body]
     data = np.array(body, dtype=float).reshape(len(body), len(header))
     return {name: data[:, k] for k, name in enumerate(header)}
 

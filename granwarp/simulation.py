@@ -488,9 +488,11 @@ class Simulation:
         from .crush import PlateRig
 
         self.rig = PlateRig(cfg, self.model, self.model.host["grain_diameter"])
+        #: plate speed (m/s) now set in the control; during ``plate.ramp_time`` it is set before each
+        #: chunk of steps (chunks then last at most 1/32 of the ramp), from the chunk's mid time
+        self._plate_speed = None
         if self.rig.active:
-            plate = self.model.plate_wall
-            self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * self.rig.speed)
+            self._set_plate_speed(self.rig.speed_at(0.0) if self.rig.ramp_time > 0.0 else self.rig.speed)
         #: the plate load reached plate.stop_force (the run ends)
         self.stopped = False
         self._use_graph = bool(cfg["simulation"]["cuda_graph"]) and self.model.device.is_cuda
@@ -592,6 +594,26 @@ class Simulation:
         for _ in range(steps):
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
+    def _set_plate_speed(self, speed: float):
+        if speed != self._plate_speed:
+            plate = self.model.plate_wall
+            self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * speed)
+            self._plate_speed = speed
+
+    def _ramp(self, n: int) -> int:
+        """Before a chunk of ``n`` steps from ``self.step_count``: set the plate speed of the chunk
+        (``plate.ramp_time``; the speed at the chunk's middle, so that the travel is exact to second
+        order) and return the chunk length, capped at 1/32 of the ramp while it lasts."""
+        if not self.rig.active or self.rig.ramp_time <= 0.0:
+            return n
+        t = self.step_count * self.dt
+        if t >= self.rig.ramp_time:
+            self._set_plate_speed(self.rig.speed)
+            return n
+        n = max(1, min(n, int(self.rig.ramp_time / (32.0 * self.dt))))
+        self._set_plate_speed(self.rig.speed_at(t + 0.5 * n * self.dt))
+        return n
+
     def advance(self, steps: int) -> int:
         """Advance up to ``steps`` steps of ``self.dt``; return the steps taken.
 
@@ -609,17 +631,19 @@ class Simulation:
         """
         if self.contacts is None and not self._stop_watch:
             done = 0
+            start = self.step_count
             while done < steps and not self.stop_requested:
-                n = min(steps - done, 4096)
+                self.step_count = start + done
+                n = self._ramp(min(steps - done, 4096))
                 self._steps(n)
                 done += n
-            self.step_count += done
+            self.step_count = start + done
             self.time = self.step_count * self.dt
             return done
         broad = self.contacts.broad if self.contacts is not None else None
         done = 0
         while done < steps and not self.stopped:
-            n = min(steps - done, self._chunk_limit)
+            n = self._ramp(min(steps - done, self._chunk_limit))
             start = self.step_count
             self._save()
             self._steps(n)

@@ -152,6 +152,35 @@ def test_plate_stops_at_stop_displacement(tmp_path):
     assert 2.0e-4 - 1e-9 <= s["final_plate_displacement"] < 2.0e-4 + step_travel * 1.01
 
 
+def test_plate_ramp_follows_the_linear_speed_rise(tmp_path):
+    """Check that with plate.ramp_time T the plate travels v t^2 / (2 T) during the ramp and
+    v (t - T / 2) after it (history, to a hundredth of the ramp's travel), and that the run stops at
+    stop_displacement counted with the ramp."""
+    v, T = 0.5, 4.0e-4
+    cfg = _config(
+        tmp_path,
+        CRUSH,
+        [f"plate.velocity={v}", f"plate.ramp_time={T}", "plate.stop_displacement=4.0e-4", "plate.stop_force=1.0e7", "simulation.block_contact=false",
+         "simulation.output_interval=2.0e-5"],
+    )
+    sim = gw.Simulation(cfg, out_dir=tmp_path / "ramp")
+    s = sim.run().summary
+    assert s["stop_reason"] == "stop_displacement"
+    h = gw.read_history(tmp_path / "ramp" / "history.csv")
+    t, d = h["time"], h["plate_displacement"]
+    expected = np.where(t < T, 0.5 * v * t**2 / T, v * (t - 0.5 * T))
+    assert (t < T).sum() >= 10 and (t > T).sum() >= 5
+    np.testing.assert_allclose(d, expected, atol=0.01 * 0.5 * v * T)
+    # 4e-4 m at 0.5 m/s after a 4e-4 s ramp: 1e-4 m during the ramp, 3e-4 m at full speed
+    assert 4.0e-4 - 1e-9 <= s["final_plate_displacement"] < 4.0e-4 + 0.5 * s["dt"] * 1.01
+
+
+def test_bad_plate_ramp_time_is_refused(tmp_path):
+    """Check that a negative plate.ramp_time is refused with a message that names the field."""
+    with pytest.raises(gw.ConfigError, match="plate.ramp_time"):
+        _config(tmp_path, CRUSH, ["plate.ramp_time=-1e-3"])
+
+
 def test_polydisperse_packing_builds_two_templates(tmp_path):
     """Check that a [packing] deposit with two diameters meshes both sizes and keeps their volumes."""
     text = CRUSH.replace("centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]", "").replace("settle = true", "")
@@ -209,12 +238,15 @@ def test_bad_rig_config_exits_2(tmp_path, capsys, name, extra, needle):
     assert len(err) == 1 and err[0].startswith("granwarp: error:") and needle in err[0], err
 
 
-def test_plate_run_resumes_bit_identically(tmp_path):
+@pytest.mark.parametrize("ramp", [0.0, 8.0e-4])
+def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     """Check that a crush stopped half-way and resumed from its checkpoint equals the uninterrupted run
-    (plate position, load peak, plate work, stop trigger and every other state array)."""
+    (plate position, load peak, plate work, stop trigger and every other state array), also when
+    the checkpoint falls inside the plate's speed ramp."""
     from granwarp import checkpoint as ck
 
-    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
+    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5",
+            f"plate.ramp_time={ramp}"]
     cfg_a = _config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"])
     a = gw.Simulation(cfg_a, out_dir=tmp_path / "A")
     sa = a.run().summary
