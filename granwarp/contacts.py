@@ -54,12 +54,15 @@ class Contacts:
         #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
         self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
-    def build(self, state) -> int:
+    def build(self, state, scratch=None) -> int:
         """Rebuild the candidate list for ``state``, carrying each pair's tangential history over.
 
         Returns the number of candidate pairs. Reallocates the per-slot arrays only when the
         capacity grew (a captured graph must then be captured again: compare :attr:`layout_version`).
-        The previous list is kept only during the call (temporary copies for the remap)."""
+        The previous list is kept only during the call, for the remap: in ``scratch`` when given (a
+        tuple as :meth:`save` returns, of the current capacity, whose contents may be overwritten;
+        the Simulation passes its chunk backup, stale once the chunk is accepted), else in temporary
+        copies (36 B per slot allocated for the call)."""
         broad = self.broad
         if not self._built:
             total = broad.build(state)
@@ -74,6 +77,8 @@ class Contacts:
         if broad.capacity != old_capacity:
             old_history, old_offset, old_work, old_spring = self.history, self.offset, self.work, self.normal_spring
             self._allocate_slots()
+        elif scratch is not None and len(scratch[0]) == len(self.history):
+            old_history, old_offset, old_work, old_spring = self.save(into=scratch)
         else:
             old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
             old_work, old_spring = wp.clone(self.work), wp.clone(self.normal_spring)

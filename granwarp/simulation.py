@@ -675,7 +675,8 @@ class Simulation:
                 continue
             rate = motion / max(n, 1)
             if motion > 0.25 * broad.skin or beams_changed:
-                self.contacts.build(self.state)
+                # the chunk backup is stale now: the rebuild keeps the old slots in it, not in copies
+                self.contacts.build(self.state, scratch=getattr(self, "_history_backup", None))
                 self.rebuilds += 1
             if rate > 0.0:
                 self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate)))
@@ -694,7 +695,7 @@ class Simulation:
         self.state.assign(self._backup)
         if self.contacts is not None:
             self.contacts.restore(self._history_backup)
-            self.contacts.build(self.state)
+            self.contacts.build(self.state, scratch=self._history_backup)
             self.rebuilds += 1
 
     # ------------------------------------------------------------------ outputs
