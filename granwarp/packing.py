@@ -81,8 +81,10 @@ def deposit_spheres(
 ):
     """Drop rigid spheres of ``diameters`` (count,) m into the box ``lower``/``upper`` (m).
 
-    The contact stiffness is chosen so that a grain at the bottom of the bed is squeezed by at most
-    1e-3 of its diameter under the weight of the bed; the step is 0.2 sqrt(m / k) of the lightest
+    The contact stiffness is chosen so that the weight of the bed's column, shared evenly, would
+    squeeze a bottom grain by 1e-3 of its diameter; force chains concentrate the load, and deep beds
+    press their most loaded grains 2-3 times deeper (2.3e-3 d into the base for 700 grains of 4 cm:
+    the deepest wall penetration is returned as ``info["max_wall_overlap"]``, m). The step is 0.2 sqrt(m / k) of the lightest
     grain (a 31st of its contact period). Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
