@@ -172,12 +172,12 @@ def timed_pass(sim, steps: int):
         orig_build = contacts.build
         orig_watch = contacts.broad.read_watch
 
-        def build(state):
+        def build(state, scratch=None):
             wp.synchronize_device(dev)
             inside_build[0] = True
             t0 = time.perf_counter()
             try:
-                return orig_build(state)
+                return orig_build(state, scratch=scratch)
             finally:
                 wp.synchronize_device(dev)
                 rebuild[0] += time.perf_counter() - t0

@@ -53,7 +53,7 @@ from .output import atomic_write_bytes, atomic_write_text
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 5  # 5: block_wall_mask (the block-wall pairs in contact); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
+FORMAT_VERSION = 5  # 5: block_wall_mask (the block-wall pairs in contact; a version-4 file gets it derived on reading); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's
@@ -168,6 +168,12 @@ def read_checkpoint(path) -> dict:
     if "format" not in data or str(data["format"]) != FORMAT:
         raise CheckpointError(f"{path} is not a granwarp checkpoint (no '{FORMAT}' format tag)")
     version = int(data.get("format_version", -1))
+    if version == 4 and "state/wall_normal_spring" in data and "state/block_wall_mask" not in data:
+        # version 4 had no contact mask but zeroed every open block-wall pair: the mask is the pairs
+        # with an overlap (bit k of block i: wall_normal_spring[i W + k] has depth > 0)
+        data = dict(data)
+        data["state/block_wall_mask"] = _derived_wall_mask(data["state/wall_normal_spring"], data)
+        version = FORMAT_VERSION
     if version != FORMAT_VERSION:
         raise CheckpointError(
             f"checkpoint {path} has format version {version}, this granwarp {__version__} reads version "
@@ -206,6 +212,17 @@ def _put(path, key, array, target):
         )
     if target.size:
         target.assign(np.ascontiguousarray(array))
+
+
+def _derived_wall_mask(spring, data):
+    """``State.block_wall_mask`` (N,) int32 of a version-4 checkpoint from its (N W, 2) normal springs."""
+    spring = np.asarray(spring)
+    n = len(np.asarray(data["state/block_displacement"]))
+    walls = len(spring) // max(n, 1) if n else 0
+    if walls == 0:
+        return np.zeros(n, dtype=np.int32)
+    touching = spring.reshape(n, walls, 2)[:, :, 1] > 0.0
+    return (touching.astype(np.int64) << np.arange(walls)).sum(axis=1).astype(np.int32)
 
 
 def _need(data, path, key):

@@ -43,6 +43,8 @@ class PlateRig:
         self.speed = float(plate["velocity"])
         #: s: the plate's speed rises linearly from 0 to ``speed`` over this time (0: full speed at once)
         self.ramp_time = float(plate.get("ramp_time", 0.0) or 0.0)
+        #: m/s: the speed the plate has now (below ``speed`` during the ramp; set by the Simulation)
+        self.current_speed = self.speed
         self.start = float(h["wall_point"][model.plate_wall][axis])
         box = cfg["container"]
         rest = h["points"]
@@ -89,7 +91,7 @@ class PlateRig:
         if plate_force <= 0.0 or height <= 0.0:
             return float("nan")
         pressure = plate_force / self.area
-        return self.speed / height * self.diameter / math.sqrt(pressure / self.density)
+        return self.current_speed / height * self.diameter / math.sqrt(pressure / self.density)
 
     def readings(self, state, kinetic_energy: float) -> dict:
         """One history row's rig columns from a State (reads wall forces and positions)."""

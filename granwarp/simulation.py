@@ -559,6 +559,8 @@ class Simulation:
         self._pvd = [(float(t), str(name)) for t, name in extra["pvd"]]
         self.stepping_seconds = float(extra["stepping_seconds"])
         self.stopped = bool(extra["stopped"])
+        # the control's plate velocity came from the checkpoint: let the next chunk set it afresh
+        self._plate_speed = None
         self.rig.warned = bool(extra["rig_warned"])
         self.energy_reference = {k: float(v) for k, v in extra["energy_reference"].items()}
 
@@ -599,6 +601,7 @@ class Simulation:
             plate = self.model.plate_wall
             self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * speed)
             self._plate_speed = speed
+            self.rig.current_speed = speed
 
     def _ramp(self, n: int) -> int:
         """Before a chunk of ``n`` steps from ``self.step_count``: set the plate speed of the chunk
@@ -610,7 +613,9 @@ class Simulation:
         if t >= self.rig.ramp_time:
             self._set_plate_speed(self.rig.speed)
             return n
-        n = max(1, min(n, int(self.rig.ramp_time / (32.0 * self.dt))))
+        # no chunk crosses the end of the ramp (the speed is linear within each chunk)
+        left = int(math.ceil((self.rig.ramp_time - t) / self.dt - 1e-9))
+        n = max(1, min(n, int(self.rig.ramp_time / (32.0 * self.dt)), left))
         self._set_plate_speed(self.rig.speed_at(t + 0.5 * n * self.dt))
         return n
 

@@ -152,17 +152,18 @@ def test_plate_stops_at_stop_displacement(tmp_path):
     assert 2.0e-4 - 1e-9 <= s["final_plate_displacement"] < 2.0e-4 + step_travel * 1.01
 
 
-def test_plate_ramp_follows_the_linear_speed_rise(tmp_path):
+@pytest.mark.parametrize("watched", [True, False])
+def test_plate_ramp_follows_the_linear_speed_rise(tmp_path, watched):
     """Check that with plate.ramp_time T the plate travels v t^2 / (2 T) during the ramp and
     v (t - T / 2) after it (history, to a hundredth of the ramp's travel), and that the run stops at
-    stop_displacement counted with the ramp."""
+    stop_displacement counted with the ramp; with a stop force (chunked steps) and without one (the
+    plain loop)."""
     v, T = 0.5, 4.0e-4
-    cfg = _config(
-        tmp_path,
-        CRUSH,
-        [f"plate.velocity={v}", f"plate.ramp_time={T}", "plate.stop_displacement=4.0e-4", "plate.stop_force=1.0e7", "simulation.block_contact=false",
-         "simulation.output_interval=2.0e-5"],
-    )
+    text = CRUSH if watched else CRUSH.replace("stop_force = 1000.0\n", "")
+    over = [f"plate.velocity={v}", f"plate.ramp_time={T}", "plate.stop_displacement=4.0e-4", "simulation.block_contact=false",
+            "simulation.output_interval=2.0e-5"]
+    cfg = _config(tmp_path, text, over + (["plate.stop_force=1.0e7"] if watched else []))
+    assert (cfg["plate"]["stop_force"] is not None) == watched
     sim = gw.Simulation(cfg, out_dir=tmp_path / "ramp")
     s = sim.run().summary
     assert s["stop_reason"] == "stop_displacement"
@@ -187,13 +188,31 @@ def test_rebuild_through_the_chunk_backup_matches_rebuild_through_copies(tmp_pat
     over = ["simulation.dt=6.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
             "simulation.output_interval=3.0e-4", "material.unbreakable=false", "material.tensile_strength=2.0e5",
             "material.shear_strength=6.0e5"]
+    import warp as wp
+
     a = gw.Simulation(_config(tmp_path, CRUSH, over))
     b = gw.Simulation(_config(tmp_path, CRUSH, over))
     plain = b.contacts.build
     b.contacts.build = lambda state, scratch=None: plain(state)
-    a.advance(1500)
-    b.advance(1500)
+    clones = []
+    clone = wp.clone
+    for sim in (a, b):
+        count = [0]
+
+        def counting(*args, count=count, **kw):
+            count[0] += 1
+            return clone(*args, **kw)
+
+        wp.clone = counting
+        try:
+            sim.advance(1500)
+        finally:
+            wp.clone = clone
+        clones.append(count[0])
     assert a.rebuilds == b.rebuilds >= 3
+    # the copying rebuild clones the four per-slot arrays each time the capacity stays (a growing
+    # capacity reallocates them instead); through the backup it does not: at least 3 rebuilds did so
+    assert clones[1] - clones[0] >= 4 * 3 and (clones[1] - clones[0]) % 4 == 0
     for name in a.state.array_names:
         np.testing.assert_array_equal(getattr(a.state, name).numpy(), getattr(b.state, name).numpy(), err_msg=name)
     for name in ("history", "offset", "work", "normal_spring"):
@@ -281,6 +300,31 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     ha, hb = gw.read_history(tmp_path / "A" / "history.csv"), gw.read_history(tmp_path / "B" / "history.csv")
     for key in ("plate_displacement", "plate_force", "base_force", "kinetic_energy"):
         np.testing.assert_array_equal(hb[key], ha[key], err_msg=key)
+
+
+def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
+    """Check that a checkpoint of format version 4 (no block-wall contact mask) resumes to the same
+    run as the current format: the mask is derived from the pairs' overlaps, which version 4 zeroed
+    whenever a pair opened."""
+    import shutil
+
+    from granwarp import checkpoint as ck
+
+    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
+    a = gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"]), out_dir=tmp_path / "A")
+    a.run()
+    gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=6.0e-4"]), out_dir=tmp_path / "B").run()
+    shutil.copytree(tmp_path / "B", tmp_path / "B4")
+    with np.load(tmp_path / "B" / ck.CHECKPOINT_NAME) as npz:
+        data = {k: npz[k] for k in npz.files}
+    assert np.any(data["state/block_wall_mask"] != 0)  # some blocks touch walls at the checkpoint
+    del data["state/block_wall_mask"]
+    data["format_version"] = np.array(4, dtype=np.int64)
+    np.savez(tmp_path / "B4" / ck.CHECKPOINT_NAME, **data)
+    b = ck.resume_simulation(tmp_path / "B4", overrides=["simulation.duration=1.2e-3"])
+    b.run()
+    for name in a.state.array_names:
+        np.testing.assert_array_equal(getattr(b.state, name).numpy(), getattr(a.state, name).numpy(), err_msg=name)
 
 
 def test_settle_rests_a_small_grain_on_a_larger_ones_shoulder():
