@@ -4,8 +4,9 @@ pair against the issue's 10% criterion, and the picture docs/images/crush12_rate
 
 The load "at" a displacement is the mean of the history rows within +-0.5 mm of it (5 rows at
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
-of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old]
-(``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping)."""
+of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10]
+(``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
+same rig at a 10 mm mesh on the CPU)."""
 
 import sys
 from pathlib import Path
@@ -27,7 +28,13 @@ RUNS_OLD = {
     "S = 100, v = 0.25 m/s": "history_v0.25_S100.csv",
     "S = 1e4, v = 0.05 m/s": "history_v0.05_S1e4.csv",
 }
+#: the same rig at a 10 mm mesh (3,072 tets, 10 mm calibrated beams) on the CPU, session 4
+RUNS_H10 = {
+    "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
+    "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
+}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
+STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
 TOLERANCE = 0.10  # the issue's criterion: halving the speed changes the load by less than 10%
 
 
@@ -41,13 +48,19 @@ def window_mean(h, x, key, half=0.5e-3):
 def table(runs):
     """Print the loads and return ``{fraction: relative change of the second run from the first}``."""
     hist = {k: gw.read_history(DATA / f) for k, f in runs.items()}
-    final = min(h["plate_displacement"][-1] for h in hist.values())
-    print(f"final displacement (smallest of the runs): {final * 1e3:.1f} mm")
+    # the final displacement: the smallest of the runs that reached 50 kN (a run stopped earlier
+    # still counts where its history reaches)
+    done = [h["plate_displacement"][-1] for h in hist.values() if h["plate_force"][-1] >= 0.99 * STOP_FORCE]
+    final = min(done)
+    print(f"final displacement (smallest of the runs that reached 50 kN): {final * 1e3:.1f} mm")
     print("fraction  displacement_mm  " + "  ".join(f"[{k}] plate_kN support_kN" for k in hist) + "  change")
     names = list(hist)
     change = {}
     for frac in FRACTIONS:
         x = frac * final
+        if any(h["plate_displacement"][-1] < x + 0.5e-3 for h in hist.values()):
+            print(f"{frac:8.0%}  {x * 1e3:15.1f}  (a run stopped before this point)")
+            continue
         cells, plate = [], []
         for h in hist.values():
             support = window_mean(h, x, "base_force") + window_mean(h, x, "side_force")
@@ -59,8 +72,9 @@ def table(runs):
             verdict = "(not in the criterion)"
         print(f"{frac:8.0%}  {x * 1e3:15.1f}  " + "  ".join(cells) + f"  {change[frac]:+.1%} {verdict}")
     print("displacement at 50 kN: " + ", ".join(f"{k}: {h['plate_displacement'][-1] * 1e3:.1f} mm" for k, h in hist.items()))
-    print(f"criterion ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
-          + ("passes" if all(abs(change[f]) < TOLERANCE for f in FRACTIONS[:3]) else "fails"))
+    if all(f in change for f in FRACTIONS[:3]):
+        print(f"criterion ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
+              + ("passes" if all(abs(change[f]) < TOLERANCE for f in FRACTIONS[:3]) else "fails"))
     return hist, change
 
 
@@ -70,10 +84,11 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    old = "--old" in (sys.argv[1:] if argv is None else argv)
-    hist, _ = table(RUNS_OLD if old else RUNS)
-    if old:
+    args = sys.argv[1:] if argv is None else argv
+    if "--old" in args or "--h10" in args:
+        table(RUNS_OLD if "--old" in args else RUNS_H10)
         return
+    hist, _ = table(RUNS)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for k, (name, h) in enumerate(hist.items()):
         ax.plot(h["plate_displacement"] * 1e3, h["plate_force"] * 1e-3, color=f"C{k}", lw=1.2, label=f"plate, {name}")
