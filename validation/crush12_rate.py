@@ -71,7 +71,9 @@ def table(runs):
         if frac > 0.6:
             verdict = "(not in the criterion)"
         print(f"{frac:8.0%}  {x * 1e3:15.1f}  " + "  ".join(cells) + f"  {change[frac]:+.1%} {verdict}")
-    print("displacement at 50 kN: " + ", ".join(f"{k}: {h['plate_displacement'][-1] * 1e3:.1f} mm" for k, h in hist.items()))
+    print("displacement at 50 kN: " + ", ".join(
+        f"{k}: {h['plate_displacement'][-1] * 1e3:.1f} mm" if h["plate_force"][-1] >= 0.99 * STOP_FORCE
+        else f"{k}: not reached (history ends at {h['plate_displacement'][-1] * 1e3:.1f} mm)" for k, h in hist.items()))
     if all(f in change for f in FRACTIONS[:3]):
         print(f"criterion ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
               + ("passes" if all(abs(change[f]) < TOLERANCE for f in FRACTIONS[:3]) else "fails"))
