@@ -492,7 +492,7 @@ class Simulation:
         #: chunk of steps (chunks then last at most 1/32 of the ramp), from the chunk's mid time
         self._plate_speed = None
         if self.rig.active:
-            self._set_plate_speed(self.rig.speed_at(0.0) if self.rig.ramp_time > 0.0 else self.rig.speed)
+            self._set_plate_speed(self.rig.speed_at(0.0))  # the full speed without a ramp
         #: the plate load reached plate.stop_force (the run ends)
         self.stopped = False
         self._use_graph = bool(cfg["simulation"]["cuda_graph"]) and self.model.device.is_cuda
