@@ -674,7 +674,15 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
-def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, start=None, **rig) -> dict:
+def _crush_peak(job) -> tuple[float, int, float]:
+    """Worker of :func:`calibrate_strength`'s process pool: ``(peak_force N, steps, wall_seconds)``
+    of one :func:`crush_sphere` given as ``(material, diameter, mesh_size, seed, device, rig)``."""
+    material, diameter, mesh_size, seed, device, rig = job
+    r = crush_sphere(material, diameter, mesh_size, seed=seed, device=device, **rig)
+    return r.peak_force, r.steps, r.wall_seconds
+
+
+def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, start=None, jobs: int = 1, **rig) -> dict:
     """Beam tensile strength (Pa; the beam shear strength keeps the material's shear/tensile ratio)
     whose sphere of ``diameter`` (m) meshed at ``mesh_size`` crushes at the Hiramatsu-Oka force of
     ``material["tensile_strength"]``.
@@ -685,8 +693,13 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
     stiffness calibration (``beam_young``, ``beam_poisson``). Returns ``beam_tensile_strength``,
     ``beam_shear_strength``, ``target_force`` (N), ``peak_forces`` (N, per orientation, last
     iteration), ``mean_force``, ``scatter`` (std/mean), ``history`` [(beam strength, mean force)] and
-    the rig. ``start``: the first beam strength tried (Pa; default the material's). Cached as JSON."""
+    the rig. ``start``: the first beam strength tried (Pa; default the material's). ``jobs``: how
+    many orientations crush at once, each in its own process (Warp's CPU device runs a process on
+    one core, so on the CPU this divides the wall time by up to ``min(jobs, orientations)``; the
+    results are the same as with ``jobs = 1``). Cached as JSON."""
     say = log or (lambda msg: None)
+    if int(jobs) < 1:
+        raise GranwarpError(f"jobs must be at least 1 (got {jobs})")
     params = strength_params(material, diameter, mesh_size)
     path, key = _cache_file("strength", params, cache_dir)
     if use_cache:
@@ -698,12 +711,20 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
 
     def mean_peak(strength):
         mat = dict(material, beam_tensile_strength=strength, beam_shear_strength=ratio * strength)
+        runs = [(mat, diameter, mesh_size, seed, device, rig) for seed in range(orientations)]
+        if int(jobs) > 1 and orientations > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(max_workers=min(int(jobs), orientations), mp_context=multiprocessing.get_context("spawn")) as pool:
+                results = list(pool.map(_crush_peak, runs))
+        else:
+            results = map(_crush_peak, runs)
         peaks = []
-        for seed in range(orientations):
-            r = crush_sphere(mat, diameter, mesh_size, seed=seed, device=device, **rig)
-            peaks.append(r.peak_force)
-            say(f"calibrate: beam tensile strength {strength / 1e6:.4g} MPa, orientation {seed}: peak {r.peak_force:.1f} N "
-                f"(target {target:.1f} N), {r.steps} steps, {r.wall_seconds:.0f} s")
+        for seed, (peak, steps, wall) in enumerate(results):
+            peaks.append(peak)
+            say(f"calibrate: beam tensile strength {strength / 1e6:.4g} MPa, orientation {seed}: peak {peak:.1f} N "
+                f"(target {target:.1f} N), {steps} steps, {wall:.0f} s")
         return float(np.mean(peaks)), peaks
 
     s0 = start or material.get("beam_tensile_strength") or material["tensile_strength"]
@@ -749,11 +770,12 @@ def _grain_diameter(cfg: dict) -> float:
     return g["diameter"]
 
 
-def calibrate_config(cfg: dict, strength: bool = True, orientations: int = 3, device: str | None = None, log=None, use_cache=True, **rig) -> dict:
+def calibrate_config(cfg: dict, strength: bool = True, orientations: int = 3, device: str | None = None, log=None, use_cache=True, jobs: int = 1, start=None, **rig) -> dict:
     """Run the stiffness (and strength) calibration for a resolved configuration; return the
     ``[material]`` table with ``beam_young``, ``beam_poisson``, ``beam_tensile_strength``,
     ``beam_shear_strength`` and ``calibrated = true`` filled in, plus a report dict under
-    the key ``"report"`` (removed from the table before writing)."""
+    the key ``"report"`` (removed from the table before writing). ``jobs`` and ``start`` (Pa) go to
+    :func:`calibrate_strength`."""
     mat = dict(cfg["material"])
     h = cfg["grains"]["mesh_size"]
     stiff = calibrate_stiffness(mat["young"], mat["poisson"], h, log=log, use_cache=use_cache)
@@ -763,7 +785,7 @@ def calibrate_config(cfg: dict, strength: bool = True, orientations: int = 3, de
     if strength:
         mat["beam_tensile_strength"] = None
         mat["beam_shear_strength"] = None
-        st = calibrate_strength(mat, _grain_diameter(cfg), h, orientations=orientations, device=device or cfg["simulation"]["device"], log=log, use_cache=use_cache, **rig)
+        st = calibrate_strength(mat, _grain_diameter(cfg), h, orientations=orientations, device=device or cfg["simulation"]["device"], log=log, use_cache=use_cache, jobs=jobs, start=start, **rig)
         mat["beam_tensile_strength"] = st["beam_tensile_strength"]
         mat["beam_shear_strength"] = st["beam_shear_strength"]
         report["strength"] = st

@@ -31,6 +31,8 @@ def add_calibrate_parser(subparsers):
     p.add_argument("--orientations", type=int, default=3, help="random orientations of the crushed sphere (default 3)")
     p.add_argument("--stiffness-only", action="store_true", help="skip the strength calibration (crushing runs)")
     p.add_argument("--plate-speed", type=float, default=None, help="crushing plate speed in m/s")
+    p.add_argument("--jobs", type=int, default=1, help="orientations crushed at once, one process each (default 1; on the CPU, up to the core count)")
+    p.add_argument("--start", type=float, default=None, metavar="PA", help="first beam tensile strength tried, in Pa (default: the material's tensile_strength)")
     p.add_argument("--no-cache", action="store_true", help="recompute even when a cached result exists")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
@@ -48,6 +50,10 @@ def cmd_calibrate(args) -> int:
         if not args.plate_speed > 0.0:
             raise ConfigError(f"--plate-speed must be positive in m/s (got {args.plate_speed})")
         rig["plate_speed"] = args.plate_speed
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
+    if args.start is not None and not args.start > 0.0:
+        raise ConfigError(f"--start must be a positive beam tensile strength in Pa (got {args.start})")
     from .calibrate import calibrate_config
 
     def log(msg):
@@ -55,7 +61,7 @@ def cmd_calibrate(args) -> int:
             print(f"granwarp: {msg}", file=sys.stderr, flush=True)
 
     material, report = calibrate_config(
-        cfg, strength=not args.stiffness_only, orientations=args.orientations, device=args.device, log=log, use_cache=not args.no_cache, **rig
+        cfg, strength=not args.stiffness_only, orientations=args.orientations, device=args.device, log=log, use_cache=not args.no_cache, jobs=args.jobs, start=args.start, **rig
     )
     s = report["stiffness"]
     print(

@@ -55,3 +55,19 @@ def test_secant_iteration_reaches_the_target(monkeypatch, tmp_path):
     n = len(calls)
     again = cal.calibrate_strength(dict(CONCRETE), 0.04, 0.01, orientations=3, tol=0.01, cache_dir=tmp_path)
     assert len(calls) == n and again == r
+
+
+@pytest.mark.filterwarnings("ignore:strength calibration stopped")
+def test_parallel_orientations_match_the_serial_ones(tmp_path):
+    """Check that crushing the orientations in a process pool (jobs=2) gives the same peaks as one
+    after the other (a short travel-limited crush of a coarse sphere, no secant step)."""
+    rig = {"max_travel_fraction": 0.002, "samples_per_mm": 500.0}
+    runs = [cal.calibrate_strength(dict(CONCRETE, beam_tensile_strength=15.0e6, beam_shear_strength=45.0e6), 0.04, 0.02, orientations=2, max_iterations=0, jobs=j, cache_dir=tmp_path / str(j), **rig) for j in (1, 2)]
+    assert runs[0]["peak_forces"][0] > 0.0 and runs[0]["peak_forces"][0] != runs[0]["peak_forces"][1]
+    assert runs[1]["peak_forces"] == runs[0]["peak_forces"]
+
+
+def test_jobs_below_one_is_refused(tmp_path):
+    """Refuse jobs = 0 with an error that names it."""
+    with pytest.raises(cal.GranwarpError, match="jobs"):
+        cal.calibrate_strength(dict(CONCRETE), 0.04, 0.02, jobs=0, cache_dir=tmp_path)
