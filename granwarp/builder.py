@@ -9,6 +9,7 @@ import warp as wp
 
 from . import geometry
 from .errors import ConfigError, GranwarpError
+from .mesh import matrix_to_quat
 from .model import Model
 
 
@@ -312,7 +313,6 @@ class ModelBuilder:
         model.block_volume = arr(volume.astype(np.float32), float)
         model.block_mass = arr(mass.astype(np.float32), float)
         model.block_inv_mass = arr((1.0 / (mass * scale)).astype(np.float32), float)
-        model.block_inertia = arr((inertia * scale).astype(np.float32), wp.mat33)
         model.block_inv_inertia = arr(inv_inertia.astype(np.float32), wp.mat33)
         model.block_radius = arr(radius.astype(np.float32), float)
         model.block_grain = arr(grain.astype(np.int32), wp.int32)
@@ -321,8 +321,9 @@ class ModelBuilder:
         np.minimum.at(root, grain, np.arange(len(grain)))
         model.block_grain_root = arr(root[grain].astype(np.int32), wp.int32)
         model.beam_blocks = arr(face_tets.astype(np.int32), wp.vec2i)
-        model.beam_rest_chord = arr(chord.astype(np.float32), wp.vec3)
-        model.beam_rest_frame = arr(frame.astype(np.float32), wp.mat33)
+        # the rest frame as the rotation whose columns are e1, e2, e3 (16 B, not a 36 B matrix); the
+        # rest chord is beam_rest_length * e1 (the kernel rebuilds both)
+        model.beam_rest_rotation = arr(matrix_to_quat(np.swapaxes(frame, 1, 2)).astype(np.float32), wp.quat)
         model.beam_rest_length = arr(length.astype(np.float32), float)
         model.beam_area = arr(area.astype(np.float32), float)
         model.beam_axial_stiffness = arr(axial_k.astype(np.float32), float)
@@ -361,6 +362,7 @@ class ModelBuilder:
             "beam_blocks": face_tets,
             "beam_area": area,
             "beam_rest_length": length,
+            "beam_rest_frame": frame,
             "beam_rest_midpoint": 0.5 * (centroid[i] + centroid[j]),
             "grain_center": grain_center,
             "grain_velocity": grain_velocity,
@@ -433,7 +435,7 @@ def beam_network_lambda_max(model, grains=None, iterations=300, seed=0) -> float
     local = local.reshape(-1, 2)
     n = len(blocks)
     K = beam_local_stiffness(h["beam_rest_length"][keep], h["beam_area"][keep], mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient)
-    F = np.asarray(model.beam_rest_frame.numpy(), dtype=np.float64)[keep]
+    F = np.asarray(h["beam_rest_frame"], dtype=np.float64)[keep]
     scale = model.mass_scaling
     mass = h["block_mass"][blocks] * scale
     w, V = np.linalg.eigh(h["block_inertia"][blocks] * scale)

@@ -420,6 +420,37 @@ def random_quaternions(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.stack([a * np.sin(t2), a * np.cos(t2), b * np.sin(t3), b * np.cos(t3)], axis=1)
 
 
+def matrix_to_quat(r) -> np.ndarray:
+    """Unit (x, y, z, w) quaternions of rotation matrices: (..., 3, 3) -> (..., 4), the inverse of
+    :func:`quat_to_matrix` (Shepperd's method: the largest of ``w, x, y, z`` is taken from the
+    diagonal, so no branch divides by a small number). The sign is fixed by ``w >= 0``."""
+    r = np.asarray(r, dtype=np.float64)
+    if r.shape[-2:] != (3, 3):
+        raise ValueError(f"rotation matrices must have shape (..., 3, 3), got {r.shape}")
+    m = r.reshape(-1, 3, 3)
+    tr = np.trace(m, axis1=1, axis2=2)
+    # 4 q_k^2 - 1 for k = w, x, y, z from the diagonal; take the largest
+    cand = np.stack([tr, 2.0 * m[:, 0, 0] - tr, 2.0 * m[:, 1, 1] - tr, 2.0 * m[:, 2, 2] - tr], axis=1)
+    k = np.argmax(cand, axis=1)
+    big = 0.5 * np.sqrt(1.0 + cand[np.arange(len(m)), k])
+    inv = 0.25 / big
+    q = np.empty((len(m), 4))
+    w_pair = (m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1])  # 4 w (x, y, z)
+    xy, xz, yz = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]  # 4 xy, 4 xz, 4 yz
+    rows = {
+        0: (w_pair[0] * inv, w_pair[1] * inv, w_pair[2] * inv, big),
+        1: (big, xy * inv, xz * inv, w_pair[0] * inv),
+        2: (xy * inv, big, yz * inv, w_pair[1] * inv),
+        3: (xz * inv, yz * inv, big, w_pair[2] * inv),
+    }
+    for kk, comps in rows.items():
+        sel = k == kk
+        q[sel] = np.stack(comps, axis=1)[sel]
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    q[q[:, 3] < 0.0] *= -1.0
+    return q.reshape(r.shape[:-2] + (4,))
+
+
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation matrices of (x, y, z, w) quaternions: (..., 4) -> (..., 3, 3).
 

@@ -19,14 +19,17 @@ class Model:
         (the rest orientation is the identity), vertex ``k`` of block ``i`` at ``4 i + k``.
       - ``block_volume`` (N,) m^3, ``block_mass`` (N,) kg (physical, gravity acts on it),
         ``block_inv_mass`` (N,) 1/kg (inertial, includes mass scaling).
-      - ``block_inertia`` / ``block_inv_inertia`` (N,) mat33, kg m^2: full body-frame inertia tensor
-        about the centroid (with mass scaling) and its inverse.
+      - ``block_inv_inertia`` (N,) mat33, 1/(kg m^2): inverse of the full body-frame inertia tensor
+        about the centroid (with mass scaling); the tensor itself is ``host["block_inertia"]``
+        (without the scaling; kernels that need it invert this one).
       - ``block_radius`` (N,) m: largest centroid-vertex distance.
       - ``block_grain`` (N,) int32: the grain each block was meshed from; ``block_grain_root``
         (N,) int32: the smallest block index of that grain (the fragment label of an unbroken grain).
     Beams (one per pair of face-sharing tets of one grain):
-      - ``beam_blocks`` (B,) vec2i, ``beam_rest_chord`` (B,) vec3 m (x0_j - x0_i, from float64),
-        ``beam_rest_frame`` (B,) mat33 (rows: axis e1, e2, e3), ``beam_rest_length`` (B,) m,
+      - ``beam_blocks`` (B,) vec2i, ``beam_rest_rotation`` (B,) quat: the rest frame as the rotation
+        whose columns are the axis e1 (from block i to j), e2, e3 (``host["beam_rest_frame"]`` holds
+        the float64 matrices, rows e1, e2, e3); the rest chord x0_j - x0_i is ``beam_rest_length e1``;
+        ``beam_rest_length`` (B,) m,
         ``beam_area`` (B,) m^2 (the shared face), ``beam_axial_stiffness`` E A / L,
         ``beam_torsion_stiffness`` G J / L, ``beam_bending_stiffness`` E I / ((1 + Phi) L^3) (N/m),
         ``beam_shear_factor`` Phi, ``beam_damping`` beta (s), ``beam_tensile_strength`` and

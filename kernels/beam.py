@@ -6,7 +6,7 @@ does not accumulate in the beam state:
 
 - the beam frame follows the *mean* rotation ``R_m`` of the two blocks (normalized quaternion sum), so a
   rigid-body motion of the pair gives exactly zero force;
-- the chord is ``c = c0 + u_j - u_i`` with the rest chord ``c0`` (computed in float64 at build time) and
+- the chord is ``c = c0 + u_j - u_i`` with the rest chord ``c0 = L e1`` (rebuilt from the stored rest rotation and length) and
   the block displacements ``u`` (small numbers), never from differences of large world positions;
 - local deformations: ``d = R_m^T c - c0`` (end ``j`` relative to end ``i``) and the end rotation
   vectors ``theta_i = log(R_m^T R_i)``, ``theta_j = log(R_m^T R_j)``, expressed in the beam's rest frame
@@ -118,6 +118,14 @@ class BeamDeformation:
 
 
 @wp.func
+def beam_rest_frame_chord(rest_rotation: wp.quat, rest_length: float):
+    """The rest frame (rows: axis e1, e2, e3 in rest world coordinates) from the rotation whose
+    columns they are, and the rest chord ``x0_j - x0_i = L e1`` (m)."""
+    r = wp.quat_to_matrix(rest_rotation)
+    return wp.transpose(r), rest_length * wp.vec3(r[0, 0], r[1, 0], r[2, 0])
+
+
+@wp.func
 def beam_deformation(
     frame: wp.mat33, rest_chord: wp.vec3, q_m_inv: wp.quat, du: wp.vec3, q_i: wp.quat, q_j: wp.quat
 ):
@@ -162,8 +170,7 @@ def beam_elastic_energy(loads: BeamEndLoads, dfm: BeamDeformation):
 def beam_forces_kernel(
     # model
     beam_blocks: wp.array(dtype=wp.vec2i),
-    beam_rest_chord: wp.array(dtype=wp.vec3),
-    beam_rest_frame: wp.array(dtype=wp.mat33),
+    beam_rest_rotation: wp.array(dtype=wp.quat),
     beam_rest_length: wp.array(dtype=float),
     beam_area: wp.array(dtype=float),
     beam_axial_stiffness: wp.array(dtype=float),
@@ -198,9 +205,7 @@ def beam_forces_kernel(
     q_j = block_orientation[j]
     q_m = beam_kinematics_frame(q_i, q_j)
     q_m_inv = wp.quat_inverse(q_m)
-    frame = beam_rest_frame[b]  # rows: e1 (axis), e2, e3 in rest world coordinates
-
-    c0 = beam_rest_chord[b]
+    frame, c0 = beam_rest_frame_chord(beam_rest_rotation[b], beam_rest_length[b])
     du = block_displacement[j] - block_displacement[i]
     dfm = beam_deformation(frame, c0, q_m_inv, du, q_i, q_j)
 
@@ -254,8 +259,7 @@ def beam_forces_kernel(
 @wp.kernel
 def beam_measure_kernel(
     beam_blocks: wp.array(dtype=wp.vec2i),
-    beam_rest_chord: wp.array(dtype=wp.vec3),
-    beam_rest_frame: wp.array(dtype=wp.mat33),
+    beam_rest_rotation: wp.array(dtype=wp.quat),
     beam_rest_length: wp.array(dtype=float),
     beam_area: wp.array(dtype=float),
     beam_axial_stiffness: wp.array(dtype=float),
@@ -279,7 +283,8 @@ def beam_measure_kernel(
     q_j = block_orientation[ij[1]]
     q_m_inv = wp.quat_inverse(beam_kinematics_frame(q_i, q_j))
     du = block_displacement[ij[1]] - block_displacement[ij[0]]
-    dfm = beam_deformation(beam_rest_frame[b], beam_rest_chord[b], q_m_inv, du, q_i, q_j)
+    frame, c0 = beam_rest_frame_chord(beam_rest_rotation[b], beam_rest_length[b])
+    dfm = beam_deformation(frame, c0, q_m_inv, du, q_i, q_j)
     loads = beam_local_loads(
         dfm.d,
         dfm.theta_i,
@@ -305,8 +310,7 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
         dim=model.beam_count,
         inputs=[
             model.beam_blocks,
-            model.beam_rest_chord,
-            model.beam_rest_frame,
+            model.beam_rest_rotation,
             model.beam_rest_length,
             model.beam_area,
             model.beam_axial_stiffness,
@@ -344,8 +348,7 @@ def launch_beam_measure(model, state, energy, stress):
         dim=model.beam_count,
         inputs=[
             model.beam_blocks,
-            model.beam_rest_chord,
-            model.beam_rest_frame,
+            model.beam_rest_rotation,
             model.beam_rest_length,
             model.beam_area,
             model.beam_axial_stiffness,

@@ -40,7 +40,7 @@ def fragment_accumulate_kernel(
     # model
     block_rest_position: wp.array(dtype=wp.vec3),
     block_inv_mass: wp.array(dtype=float),
-    block_inertia: wp.array(dtype=wp.mat33),
+    block_inv_inertia: wp.array(dtype=wp.mat33),
     block_fragment: wp.array(dtype=wp.int32),
     wall_count: int,
     # state in
@@ -68,7 +68,7 @@ def fragment_accumulate_kernel(
     v = block_velocity[i]
     q = block_orientation[i]
     R = wp.quat_to_matrix(q)
-    inertia_world = R * block_inertia[i] * wp.transpose(R)
+    inertia_world = R * wp.inverse(block_inv_inertia[i]) * wp.transpose(R)  # the model keeps only the inverse
     wp.atomic_add(mass_sum, f, m)
     wp.atomic_add(moment, f, m * r)
     wp.atomic_add(momentum, f, m * v)
@@ -158,7 +158,7 @@ class FragmentMotion:
             inputs=[
                 model.block_rest_position,
                 model.block_inv_mass,
-                model.block_inertia,
+                model.block_inv_inertia,
                 label,
                 model.wall_count,
                 state.block_displacement,

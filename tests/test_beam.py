@@ -118,7 +118,7 @@ def test_kernel_matches_stiffness_matrix(device):
     model, i, j = _pair(device, unbreakable=True)
     E, G, kappa, A, L, I = _section(model)
     K = beam_local_stiffness([L], [A], E, G, kappa)[0]
-    F = model.beam_rest_frame.numpy()[0].astype(float)
+    F = model.host["beam_rest_frame"][0]
     rng = np.random.default_rng(0)
     uj = rng.standard_normal(3) * 1e-8
     thi = rng.standard_normal(3) * 1e-6

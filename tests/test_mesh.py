@@ -296,3 +296,15 @@ def test_instance_grains_places_scaled_rotated_copies(sphere):
         np.testing.assert_allclose(
             grain.inertia(1.0), scales[g] ** 5 * R[g] @ base_inertia @ R[g].T, rtol=1e-9, atol=1e-12
         )
+
+
+def test_matrix_to_quat_inverts_quat_to_matrix():
+    """Check that matrix_to_quat recovers the rotation of random and half-turn quaternions (the
+    half turns have w = 0, where a trace-only formula divides by zero)."""
+    from granwarp.mesh import matrix_to_quat, quat_to_matrix, random_quaternions
+
+    q = np.concatenate([random_quaternions(2000, np.random.default_rng(3)), np.eye(4), [[0.6, 0.8, 0.0, 0.0]]])
+    p = matrix_to_quat(quat_to_matrix(q))
+    np.testing.assert_allclose(quat_to_matrix(p), quat_to_matrix(q), atol=1e-14)
+    np.testing.assert_allclose(np.linalg.norm(p, axis=1), 1.0, rtol=1e-14)
+    assert np.all(p[:, 3] >= 0.0)
