@@ -488,9 +488,10 @@ class Simulation:
         from .crush import PlateRig
 
         self.rig = PlateRig(cfg, self.model, self.model.host["grain_diameter"])
-        #: plate speed (m/s) now set in the control; during ``plate.ramp_time`` it is set before each
-        #: chunk of steps (chunks then last at most 1/32 of the ramp), from the chunk's mid time
-        self._plate_speed = None
+        #: the control's plate velocity may differ from ``rig.current_speed`` (m/s, the one value of the
+        #: plate speed); during ``plate.ramp_time`` the speed is set before each chunk of steps (chunks
+        #: then last at most 1/32 of the ramp), from the chunk's mid time
+        self._plate_speed_stale = True
         if self.rig.active:
             self._set_plate_speed(self.rig.speed_at(0.0))  # the full speed without a ramp
         #: the plate load reached plate.stop_force (the run ends)
@@ -560,7 +561,7 @@ class Simulation:
         self.stepping_seconds = float(extra["stepping_seconds"])
         self.stopped = bool(extra["stopped"])
         # the control's plate velocity came from the checkpoint: let the next chunk set it afresh
-        self._plate_speed = None
+        self._plate_speed_stale = True
         self.rig.warned = bool(extra["rig_warned"])
         self.energy_reference = {k: float(v) for k, v in extra["energy_reference"].items()}
 
@@ -597,11 +598,11 @@ class Simulation:
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
     def _set_plate_speed(self, speed: float):
-        if speed != self._plate_speed:
+        if self._plate_speed_stale or speed != self.rig.current_speed:
             plate = self.model.plate_wall
             self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * speed)
-            self._plate_speed = speed
             self.rig.current_speed = speed
+            self._plate_speed_stale = False
 
     def _ramp(self, n: int) -> int:
         """Before a chunk of ``n`` steps from ``self.step_count``: set the plate speed of the chunk
