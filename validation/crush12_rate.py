@@ -4,9 +4,10 @@ pair against the issue's 10% criterion, and the picture docs/images/crush12_rate
 
 The load "at" a displacement is the mean of the history rows within +-0.5 mm of it (5 rows at
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
-of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10]
+of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble-h10]
 (``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
-same rig at a 10 mm mesh on the CPU)."""
+same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two orientation seeds per
+speed, the criterion on the seed means, beside the seed-to-seed change of a single run)."""
 
 import sys
 from pathlib import Path
@@ -32,6 +33,11 @@ RUNS_OLD = {
 RUNS_H10 = {
     "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
     "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
+}
+#: the 10 mm rig with two orientation seeds per speed (session 5; the seed-2 runs stop at 16.5 mm)
+ENSEMBLE_H10 = {
+    "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv", "history_cal_h10_v0.5_S100_s2.csv"],
+    "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv", "history_cal_h10_v0.25_S100_s2.csv"],
 }
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
@@ -80,6 +86,36 @@ def table(runs):
     return hist, change
 
 
+def ensemble_table(groups):
+    """Per-seed loads, the seed means per speed, the change of the slower speed's mean from the
+    faster one's, and the seed-to-seed change at each speed (the noise floor of a single run).
+    Returns ``{fraction: change of the means}``."""
+    hist = {k: [gw.read_history(DATA / f) for f in files] for k, files in groups.items()}
+    runs = [h for hs in hist.values() for h in hs]
+    final = min(h["plate_displacement"][-1] for h in runs if h["plate_force"][-1] >= 0.99 * STOP_FORCE)
+    print(f"final displacement (smallest of the runs that reached 50 kN): {final * 1e3:.1f} mm")
+    names = list(hist)
+    print("fraction  mm     " + "  ".join(f"[{k}] seeds (kN) -> mean" for k in names) + "  change of means  seed-to-seed change")
+    change = {}
+    for frac in FRACTIONS[:3]:
+        x = frac * final
+        if any(h["plate_displacement"][-1] < x + 0.5e-3 for h in runs):
+            print(f"{frac:8.0%}  {x * 1e3:5.1f}  (a run stopped before this point)")
+            continue
+        loads = {k: [window_mean(h, x, "plate_force") for h in hs] for k, hs in hist.items()}
+        means = {k: float(np.mean(v)) for k, v in loads.items()}
+        change[frac] = means[names[1]] / means[names[0]] - 1.0
+        seed = [v[1] / v[0] - 1.0 for v in loads.values()]
+        cells = ["  ".join(f"{f / 1e3:6.2f}" for f in loads[k]) + f" -> {means[k] / 1e3:6.2f}" for k in names]
+        verdict = "pass" if abs(change[frac]) < TOLERANCE else "FAIL"
+        print(f"{frac:8.0%}  {x * 1e3:5.1f}  " + "    ".join(cells) + f"    {change[frac]:+.1%} {verdict}    "
+              + ", ".join(f"{k}: {c:+.1%}" for k, c in zip(names, seed)))
+    if len(change) == 3:
+        print(f"criterion on the seed means ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
+              + ("passes" if all(abs(c) < TOLERANCE for c in change.values()) else "fails"))
+    return change
+
+
 def main(argv=None):
     import matplotlib
 
@@ -87,6 +123,9 @@ def main(argv=None):
     import matplotlib.pyplot as plt
 
     args = sys.argv[1:] if argv is None else argv
+    if "--ensemble-h10" in args:
+        ensemble_table(ENSEMBLE_H10)
+        return
     if "--old" in args or "--h10" in args:
         table(RUNS_OLD if "--old" in args else RUNS_H10)
         return
