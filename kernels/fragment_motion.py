@@ -35,6 +35,15 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.func
+def inverse_spd(a: wp.mat33):
+    """Inverse of a symmetric positive-definite 3x3 matrix (an inertia tensor or its inverse), taken
+    after scaling by the trace: the float32 determinant of a small block's inverse inertia (about
+    h^-15) overflows below 2-3 mm tets and that of its inertia underflows, unscaled."""
+    s = 1.0 / wp.trace(a)
+    return wp.inverse(a * s) * s
+
+
 @wp.kernel
 def fragment_accumulate_kernel(
     # model
@@ -68,7 +77,7 @@ def fragment_accumulate_kernel(
     v = block_velocity[i]
     q = block_orientation[i]
     R = wp.quat_to_matrix(q)
-    inertia_world = R * wp.inverse(block_inv_inertia[i]) * wp.transpose(R)  # the model keeps only the inverse
+    inertia_world = R * inverse_spd(block_inv_inertia[i]) * wp.transpose(R)  # the model keeps only the inverse
     wp.atomic_add(mass_sum, f, m)
     wp.atomic_add(moment, f, m * r)
     wp.atomic_add(momentum, f, m * v)
@@ -110,7 +119,7 @@ def fragment_finalize_kernel(
     eye = wp.identity(n=3, dtype=float)
     inertia_center = inv_inertia[f] - M * (wp.dot(d, d) * eye - wp.outer(d, d))
     L_center = angular_velocity[f] - wp.cross(d, P)
-    inv = wp.inverse(inertia_center)
+    inv = inverse_spd(inertia_center)
     center[f] = (block_rest_position[f] + block_displacement[f]) + d
     velocity[f] = P / M
     angular_velocity[f] = inv * L_center

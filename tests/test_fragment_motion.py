@@ -33,23 +33,28 @@ def oracle(model, state, label):
     return out
 
 
+@pytest.mark.parametrize("size, scaling", [(1.0, 100.0), (0.05, 1.0)], ids=["4cm-S100", "2mm-S1"])
 @pytest.mark.parametrize("device", DEVICES)
-def test_fragment_motion_matches_the_rigid_body_sums(device):
+def test_fragment_motion_matches_the_rigid_body_sums(device, size, scaling):
     """Check that every fragment's mass, centre of mass, velocity, angular velocity and inverse
     inertia equal the float64 sums over its blocks, for two rotated, moving grains split into three
-    fragments, with random block velocities and spins, twice in a row (the sums are cleared)."""
+    fragments plus a one-block fragment, with random block velocities and spins, twice in a row (the
+    sums are cleared); also for 2 mm grains of 0.4 mm tets without mass scaling, whose inertia
+    determinants leave float32's range (the inverses must be scaled)."""
     template = mesh_sphere(0.02, 0.008)
+    template = type(template)(template.points * size, template.tets)
     q0 = quat_axis_angle([1.0, 2.0, 3.0], 0.7)
-    points, tets, grain = instance_grains(template, [[0.0, 0.0, 0.03], [0.05, 0.01, 0.03]], [1.0, 1.0], [q0, [0, 0, 0, 1.0]])
+    centers = np.array([[0.0, 0.0, 0.03], [0.05, 0.01, 0.03]]) * size
+    points, tets, grain = instance_grains(template, centers, [1.0, 1.0], [q0, [0, 0, 0, 1.0]])
     b = ModelBuilder(Material())
-    b.mass_scaling = 100.0
+    b.mass_scaling = scaling
     b.add_grains(points, tets, grain)
     model = b.finalize(device)
     state = model.state()
     n = model.block_count
     rng = np.random.default_rng(3)
     # move and turn every block a little (not rigidly): the oracle reads the same state
-    state.block_displacement.assign((rng.normal(size=(n, 3)) * 1e-4).astype(np.float32))
+    state.block_displacement.assign((rng.normal(size=(n, 3)) * 1e-4 * size).astype(np.float32))
     quats = np.array([quat_axis_angle(a, t) for a, t in zip(rng.normal(size=(n, 3)), rng.uniform(0, 3, n))])
     state.block_orientation.assign(quats.astype(np.float32))
     state.set_velocities(model, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 50.0)
@@ -57,20 +62,21 @@ def test_fragment_motion_matches_the_rigid_body_sums(device):
     grain_of = model.host["block_grain"]
     x = model.block_rest_position.numpy()
     part = np.where(grain_of == 0, (x[:, 0] > 0.0).astype(int), 2)
+    part[np.flatnonzero(grain_of == 1)[5]] = 3  # one block of grain 1 on its own
     label = np.empty(n, dtype=np.int32)
-    for p in range(3):
+    for p in range(4):
         label[part == p] = np.flatnonzero(part == p).min()
     label_wp = wp.array(label, dtype=wp.int32, device=device)
     fm = FragmentMotion(model)
     expect = oracle(model, state, label)
-    assert len(expect) == 3
+    assert len(expect) == 4
     for _ in range(2):
         fm.update(model, state, label_wp)
         got = [a.numpy() for a in (fm.mass, fm.center, fm.velocity, fm.angular_velocity, fm.inv_inertia)]
         for f, (M, c, V, w, inv) in expect.items():
             # float32 sums over ~100 blocks: 1e-5 relative; the centre to 1e-6 of the grain size
             np.testing.assert_allclose(got[0][f], M, rtol=1e-5)
-            np.testing.assert_allclose(got[1][f], c, atol=2e-8)
+            np.testing.assert_allclose(got[1][f], c, atol=2e-8 * size)
             np.testing.assert_allclose(got[2][f], V, atol=1e-5)
             np.testing.assert_allclose(got[3][f], w, rtol=1e-3, atol=1e-3 * np.linalg.norm(w))
             np.testing.assert_allclose(got[4][f], inv, rtol=1e-3, atol=1e-3 * np.abs(inv).max())
