@@ -185,3 +185,15 @@ def test_shipped_calibration_serves_an_empty_cache(cache):
     fresh = calibrate_stiffness(30.0e9, 0.2, 0.01, use_cache=False)
     np.testing.assert_allclose(fresh["young_ratio"], stiffness["result"]["young_ratio"], rtol=1e-3)
     np.testing.assert_allclose(fresh["beam_poisson"], stiffness["result"]["beam_poisson"], rtol=1e-2)
+
+
+@pytest.mark.parametrize("flag", [["--jobs", "0"], ["--start=-1e6"]])
+def test_cli_refuses_bad_jobs_and_start(tmp_path, capsys, flag):
+    """Refuse --jobs 0 and a negative --start with exit code 2 and a one-line error naming the option."""
+    from granwarp.cli import main
+
+    src = tmp_path / "in.toml"
+    src.write_text('[simulation]\nduration = 1e-4\n[grains]\ndiameter = 0.04\nmesh_size = 0.015\ncenters = [[0.0, 0.0, 0.03]]\n')
+    assert main(["calibrate", str(src), "--quiet", *flag]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag[0].split("=")[0] in err[0]
