@@ -39,6 +39,11 @@ ENSEMBLE_H10 = {
     "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv", "history_cal_h10_v0.5_S100_s2.csv"],
     "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv", "history_cal_h10_v0.25_S100_s2.csv"],
 }
+#: the same with the plate speed ramped up over 4 ms (session 5; stopped at 10.6 mm)
+RAMP_H10 = {
+    "ramp, v = 0.5 m/s": ["history_cal_h10_ramp4ms_v0.5_S100.csv", "history_cal_h10_ramp4ms_v0.5_S100_s2.csv"],
+    "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv", "history_cal_h10_ramp4ms_v0.25_S100_s2.csv"],
+}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
 TOLERANCE = 0.10  # the issue's criterion: halving the speed changes the load by less than 10%
@@ -86,33 +91,42 @@ def table(runs):
     return hist, change
 
 
-def ensemble_table(groups):
-    """Per-seed loads, the seed means per speed, the change of the slower speed's mean from the
-    faster one's, and the seed-to-seed change at each speed (the noise floor of a single run).
-    Returns ``{fraction: change of the means}``."""
-    hist = {k: [gw.read_history(DATA / f) for f in files] for k, files in groups.items()}
+def ensemble_table(groups, final=None):
+    """Per-seed plate loads (kN, mean over +-0.5 mm) and plate work (J, up to the point) at 20/40/60%
+    of the final displacement, the seed means per speed, the change of the slower speed's mean from
+    the faster one's, and the seed-to-seed change at each speed (the noise floor of a single run).
+    Runs that stopped before a point are left out of its means (``n`` says how many are in).
+    ``final`` (m): default the smallest displacement of the runs that reached 50 kN.
+    Returns ``{fraction: change of the mean loads}``."""
+    hist = {k: [gw.read_history(DATA / f) for f in files if (DATA / f).exists()] for k, files in groups.items()}
     runs = [h for hs in hist.values() for h in hs]
-    final = min(h["plate_displacement"][-1] for h in runs if h["plate_force"][-1] >= 0.99 * STOP_FORCE)
-    print(f"final displacement (smallest of the runs that reached 50 kN): {final * 1e3:.1f} mm")
+    if final is None:
+        done = [h["plate_displacement"][-1] for h in runs if h["plate_force"][-1] >= 0.99 * STOP_FORCE]
+        if not done:
+            raise SystemExit("no run reached 50 kN: give the final displacement")
+        final = min(done)
+    print(f"final displacement: {final * 1e3:.1f} mm")
     names = list(hist)
-    print("fraction  mm     " + "  ".join(f"[{k}] seeds (kN) -> mean" for k in names) + "  change of means  seed-to-seed change")
     change = {}
     for frac in FRACTIONS[:3]:
         x = frac * final
-        if any(h["plate_displacement"][-1] < x + 0.5e-3 for h in runs):
-            print(f"{frac:8.0%}  {x * 1e3:5.1f}  (a run stopped before this point)")
-            continue
-        loads = {k: [window_mean(h, x, "plate_force") for h in hs] for k, hs in hist.items()}
-        means = {k: float(np.mean(v)) for k, v in loads.items()}
-        change[frac] = means[names[1]] / means[names[0]] - 1.0
-        seed = [v[1] / v[0] - 1.0 for v in loads.values()]
-        cells = ["  ".join(f"{f / 1e3:6.2f}" for f in loads[k]) + f" -> {means[k] / 1e3:6.2f}" for k in names]
-        verdict = "pass" if abs(change[frac]) < TOLERANCE else "FAIL"
-        print(f"{frac:8.0%}  {x * 1e3:5.1f}  " + "    ".join(cells) + f"    {change[frac]:+.1%} {verdict}    "
-              + ", ".join(f"{k}: {c:+.1%}" for k, c in zip(names, seed)))
-    if len(change) == 3:
-        print(f"criterion on the seed means ({names[1]} against {names[0]}, 20/40/60%, |change| < {TOLERANCE:.0%}): "
-              + ("passes" if all(abs(c) < TOLERANCE for c in change.values()) else "fails"))
+        print(f"{frac:.0%} ({x * 1e3:.1f} mm):")
+        means = {}
+        for k, hs in hist.items():
+            ok = [h for h in hs if h["plate_displacement"][-1] >= x + 0.5e-3]
+            loads = [window_mean(h, x, "plate_force") for h in ok]
+            work = [float(np.interp(x, h["plate_displacement"], h["work_plate"])) for h in ok]
+            if not ok:
+                print(f"  {k}: no run reached this point")
+                continue
+            means[k] = (float(np.mean(loads)), float(np.mean(work)))
+            seed = f", seed-to-seed {loads[1] / loads[0] - 1.0:+.1%}" if len(loads) > 1 else ""
+            print(f"  {k}: load " + " ".join(f"{f / 1e3:.2f}" for f in loads) + f" kN (mean {means[k][0] / 1e3:.2f}, n = {len(ok)}{seed}); "
+                  f"plate work " + " ".join(f"{w:.1f}" for w in work) + f" J (mean {means[k][1]:.1f})")
+        if len(means) == 2:
+            (fa, wa), (fb, wb) = means[names[0]], means[names[1]]
+            change[frac] = fb / fa - 1.0
+            print(f"  {names[1]} against {names[0]}: load {change[frac]:+.1%} ({'pass' if abs(change[frac]) < TOLERANCE else 'FAIL'}), plate work {wb / wa - 1.0:+.1%}")
     return change
 
 
@@ -125,6 +139,8 @@ def main(argv=None):
     args = sys.argv[1:] if argv is None else argv
     if "--ensemble-h10" in args:
         ensemble_table(ENSEMBLE_H10)
+        print("\nwith plate.ramp_time = 4 ms (runs stopped at 10.6 mm; the final displacement of the runs above):")
+        ensemble_table(RAMP_H10, final=0.0252)
         return
     if "--old" in args or "--h10" in args:
         table(RUNS_OLD if "--old" in args else RUNS_H10)
