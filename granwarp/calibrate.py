@@ -674,16 +674,6 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
-def _quiet_worker() -> None:
-    """Initializer of the crushing pool's processes: no Warp banner or module-load lines from the
-    children on the caller's stdout."""
-    import warp as wp
-
-    wp.config.quiet = True
-    if hasattr(wp, "LOG_ERROR"):  # Warp >= 1.19 logs by level
-        wp.config.log_level = wp.LOG_ERROR
-
-
 def _crush_peak(job) -> tuple[float, int, float]:
     """Worker of :func:`calibrate_strength`'s process pool: ``(peak_force N, steps, wall_seconds)``
     of one :func:`crush_sphere` given as ``(material, diameter, mesh_size, seed, device, rig)``."""
@@ -726,7 +716,9 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            with ProcessPoolExecutor(max_workers=min(int(jobs), orientations), mp_context=multiprocessing.get_context("spawn"), initializer=_quiet_worker) as pool:
+            from .cli import _quiet_warp  # the children print no Warp banner or module-load lines
+
+            with ProcessPoolExecutor(max_workers=min(int(jobs), orientations), mp_context=multiprocessing.get_context("spawn"), initializer=_quiet_warp) as pool:
                 results = list(pool.map(_crush_peak, runs))
         else:
             results = map(_crush_peak, runs)

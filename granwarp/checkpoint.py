@@ -218,7 +218,7 @@ def _derived_wall_mask(spring, data):
     """``State.block_wall_mask`` (N,) int32 of a version-4 checkpoint from its (N W, 2) normal springs."""
     spring = np.asarray(spring)
     n = len(np.asarray(data["state/block_displacement"]))
-    walls = len(spring) // max(n, 1) if n else 0
+    walls = len(spring) // n if n else 0
     if walls == 0:
         return np.zeros(n, dtype=np.int32)
     touching = spring.reshape(n, walls, 2)[:, :, 1] > 0.0

@@ -6,8 +6,9 @@ The load "at" a displacement is the mean of the history rows within +-0.5 mm of 
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
 of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble-h10]
 (``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
-same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two orientation seeds per
-speed, the criterion on the seed means, beside the seed-to-seed change of a single run)."""
+same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two or three orientation
+seeds per speed and with a plate ramp, the criterion on the seed means and the plate work, beside
+the seed spread of a single run)."""
 
 import sys
 from pathlib import Path
@@ -57,13 +58,19 @@ def window_mean(h, x, key, half=0.5e-3):
     return float(h[key][sel].mean())
 
 
+def final_displacement(histories):
+    """The final displacement (m): the smallest of the runs that reached 50 kN (a run stopped earlier
+    still counts where its history reaches)."""
+    done = [h["plate_displacement"][-1] for h in histories if h["plate_force"][-1] >= 0.99 * STOP_FORCE]
+    if not done:
+        raise SystemExit("no run reached 50 kN: no final displacement to take the fractions of")
+    return min(done)
+
+
 def table(runs):
     """Print the loads and return ``{fraction: relative change of the second run from the first}``."""
     hist = {k: gw.read_history(DATA / f) for k, f in runs.items()}
-    # the final displacement: the smallest of the runs that reached 50 kN (a run stopped earlier
-    # still counts where its history reaches)
-    done = [h["plate_displacement"][-1] for h in hist.values() if h["plate_force"][-1] >= 0.99 * STOP_FORCE]
-    final = min(done)
+    final = final_displacement(hist.values())
     print(f"final displacement (smallest of the runs that reached 50 kN): {final * 1e3:.1f} mm")
     print("fraction  displacement_mm  " + "  ".join(f"[{k}] plate_kN support_kN" for k in hist) + "  change")
     names = list(hist)
@@ -95,17 +102,13 @@ def table(runs):
 def ensemble_table(groups, final=None):
     """Per-seed plate loads (kN, mean over +-0.5 mm) and plate work (J, up to the point) at 20/40/60%
     of the final displacement, the seed means per speed, the change of the slower speed's mean from
-    the faster one's, and the seed-to-seed change at each speed (the noise floor of a single run).
-    Runs that stopped before a point are left out of its means (``n`` says how many are in).
-    ``final`` (m): default the smallest displacement of the runs that reached 50 kN.
-    Returns ``{fraction: change of the mean loads}``."""
+    the faster one's, and the seed-to-seed spread at each speed (largest over smallest load, the
+    noise floor of a single run). Runs that stopped before a point are left out of its means (``n``
+    says how many are in). ``final`` (m): default :func:`final_displacement` of these runs.
+    Returns ``(final, {fraction: change of the mean loads})``."""
     hist = {k: [gw.read_history(DATA / f) for f in files if (DATA / f).exists()] for k, files in groups.items()}
-    runs = [h for hs in hist.values() for h in hs]
     if final is None:
-        done = [h["plate_displacement"][-1] for h in runs if h["plate_force"][-1] >= 0.99 * STOP_FORCE]
-        if not done:
-            raise SystemExit("no run reached 50 kN: give the final displacement")
-        final = min(done)
+        final = final_displacement(h for hs in hist.values() for h in hs)
     print(f"final displacement: {final * 1e3:.1f} mm")
     names = list(hist)
     change = {}
@@ -121,14 +124,14 @@ def ensemble_table(groups, final=None):
                 print(f"  {k}: no run reached this point")
                 continue
             means[k] = (float(np.mean(loads)), float(np.mean(work)))
-            seed = f", seed-to-seed {loads[1] / loads[0] - 1.0:+.1%}" if len(loads) > 1 else ""
+            seed = f", seed spread {max(loads) / min(loads) - 1.0:.0%}" if len(loads) > 1 else ""
             print(f"  {k}: load " + " ".join(f"{f / 1e3:.2f}" for f in loads) + f" kN (mean {means[k][0] / 1e3:.2f}, n = {len(ok)}{seed}); "
                   f"plate work " + " ".join(f"{w:.1f}" for w in work) + f" J (mean {means[k][1]:.1f})")
         if len(means) == 2:
             (fa, wa), (fb, wb) = means[names[0]], means[names[1]]
             change[frac] = fb / fa - 1.0
             print(f"  {names[1]} against {names[0]}: load {change[frac]:+.1%} ({'pass' if abs(change[frac]) < TOLERANCE else 'FAIL'}), plate work {wb / wa - 1.0:+.1%}")
-    return change
+    return final, change
 
 
 def main(argv=None):
@@ -139,9 +142,9 @@ def main(argv=None):
 
     args = sys.argv[1:] if argv is None else argv
     if "--ensemble-h10" in args:
-        ensemble_table(ENSEMBLE_H10)
+        final, _ = ensemble_table(ENSEMBLE_H10)
         print("\nwith plate.ramp_time = 4 ms (runs stopped at 10.6 mm; the final displacement of the runs above):")
-        ensemble_table(RAMP_H10, final=0.0252)
+        ensemble_table(RAMP_H10, final=final)
         return
     if "--old" in args or "--h10" in args:
         table(RUNS_OLD if "--old" in args else RUNS_H10)
