@@ -4,11 +4,14 @@ pair against the issue's 10% criterion, and the picture docs/images/crush12_rate
 
 The load "at" a displacement is the mean of the history rows within +-0.5 mm of it (5 rows at
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
-of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble-h10]
+of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble | --ensemble-h10]
 (``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
 same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two or three orientation
 seeds per speed and with a plate ramp, the criterion on the seed means and the plate work, beside
-the seed spread of a single run)."""
+the seed spread of a single run; ``--ensemble``: the example with the current beams on an H100,
+two seeds at each of three speeds). The ensemble tables also give the band mean, the mean plate
+force over +-10% of the final displacement about each point (the plate work over the band divided
+by its width), which averages over the saw-tooth of single grains splitting.)"""
 
 import sys
 from pathlib import Path
@@ -46,7 +49,16 @@ RAMP_H10 = {
     "ramp, v = 0.5 m/s": ["history_cal_h10_ramp4ms_v0.5_S100.csv", "history_cal_h10_ramp4ms_v0.5_S100_s2.csv"],
     "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv", "history_cal_h10_ramp4ms_v0.25_S100_s2.csv"],
 }
+#: the example with the session-5 beams (17.92 MPa) on an H100, session 6: seeds 1 and 2 at 0.5, 0.25
+#: and 0.125 m/s (the 0.5 m/s seed-1 run to 50 kN, the seed-2 run to 17.5 mm; the slower runs were
+#: stopped at 12.7-13.9 mm and 8.2 mm when the session's device time ran out)
+ENSEMBLE_S6 = {
+    "v = 0.5 m/s": ["history_s6_v0.5_S100_s1.csv", "history_s6_v0.5_S100_s2.csv"],
+    "v = 0.25 m/s": ["history_s6_v0.25_S100_s1.csv", "history_s6_v0.25_S100_s2.csv"],
+    "v = 0.125 m/s": ["history_s6_v0.125_S100_s1.csv", "history_s6_v0.125_S100_s2.csv"],
+}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
+BAND = 0.1  # the band mean at a fraction f is the mean plate force over (f - BAND, f + BAND) x final
 STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
 TOLERANCE = 0.10  # the issue's criterion: halving the speed changes the load by less than 10%
 
@@ -56,6 +68,13 @@ def window_mean(h, x, key, half=0.5e-3):
     d = h["plate_displacement"]
     sel = (d > x - half) & (d < x + half)
     return float(h[key][sel].mean())
+
+
+def band_mean(h, lo, hi):
+    """Mean plate force (N) over plate displacements ``lo``..``hi`` (m): the plate work done over the
+    band (the run's own energy account, integrated every step) divided by its width."""
+    d, w = h["plate_displacement"], h["work_plate"]
+    return float((np.interp(hi, d, w) - np.interp(lo, d, w)) / (hi - lo))
 
 
 def final_displacement(histories):
@@ -100,12 +119,14 @@ def table(runs):
 
 
 def ensemble_table(groups, final=None):
-    """Per-seed plate loads (kN, mean over +-0.5 mm) and plate work (J, up to the point) at 20/40/60%
-    of the final displacement, the seed means per speed, the change of the slower speed's mean from
-    the faster one's, and the seed-to-seed spread at each speed (largest over smallest load, the
-    noise floor of a single run). Runs that stopped before a point are left out of its means (``n``
-    says how many are in). ``final`` (m): default :func:`final_displacement` of these runs.
-    Returns ``(final, {fraction: change of the mean loads})``."""
+    """Per-seed plate loads at 20/40/60% of the final displacement, two ways: the point load (kN, mean
+    of the rows within +-0.5 mm) and the band mean (kN, :func:`band_mean` over +-10% of the final
+    displacement: 10-30, 30-50, 50-70%), and the plate work (J, up to the point). Then the seed
+    means per speed, the change of each slower speed's means from the next faster one's, and the
+    seed-to-seed spread at each speed (largest over smallest, the noise floor of a single run). Runs
+    that stopped before a point (or its band) are left out of its means (``n`` says how many are
+    in). ``final`` (m): default :func:`final_displacement` of these runs. Returns ``(final,
+    {fraction: {pair: (change of the mean point load, change of the mean band load)}})``."""
     hist = {k: [gw.read_history(DATA / f) for f in files if (DATA / f).exists()] for k, files in groups.items()}
     if final is None:
         final = final_displacement(h for hs in hist.values() for h in hs)
@@ -113,24 +134,35 @@ def ensemble_table(groups, final=None):
     names = list(hist)
     change = {}
     for frac in FRACTIONS[:3]:
-        x = frac * final
-        print(f"{frac:.0%} ({x * 1e3:.1f} mm):")
+        x, lo, hi = frac * final, (frac - BAND) * final, (frac + BAND) * final
+        print(f"{frac:.0%} ({x * 1e3:.1f} mm; band {lo * 1e3:.1f}-{hi * 1e3:.1f} mm):")
         means = {}
         for k, hs in hist.items():
             ok = [h for h in hs if h["plate_displacement"][-1] >= x + 0.5e-3]
-            loads = [window_mean(h, x, "plate_force") for h in ok]
-            work = [float(np.interp(x, h["plate_displacement"], h["work_plate"])) for h in ok]
             if not ok:
                 print(f"  {k}: no run reached this point")
                 continue
-            means[k] = (float(np.mean(loads)), float(np.mean(work)))
+            loads = [window_mean(h, x, "plate_force") for h in ok]
+            work = [float(np.interp(x, h["plate_displacement"], h["work_plate"])) for h in ok]
+            inband = [h for h in ok if h["plate_displacement"][-1] >= hi]
+            bands = [band_mean(h, lo, hi) for h in inband]
+            m_band = float(np.mean(bands)) if bands else None
+            means[k] = (float(np.mean(loads)), float(np.mean(work)), m_band)
             seed = f", seed spread {max(loads) / min(loads) - 1.0:.0%}" if len(loads) > 1 else ""
-            print(f"  {k}: load " + " ".join(f"{f / 1e3:.2f}" for f in loads) + f" kN (mean {means[k][0] / 1e3:.2f}, n = {len(ok)}{seed}); "
-                  f"plate work " + " ".join(f"{w:.1f}" for w in work) + f" J (mean {means[k][1]:.1f})")
-        if len(means) == 2:
-            (fa, wa), (fb, wb) = means[names[0]], means[names[1]]
-            change[frac] = fb / fa - 1.0
-            print(f"  {names[1]} against {names[0]}: load {change[frac]:+.1%} ({'pass' if abs(change[frac]) < TOLERANCE else 'FAIL'}), plate work {wb / wa - 1.0:+.1%}")
+            band_text = (" band " + " ".join(f"{b / 1e3:.2f}" for b in bands) + f" kN (mean {m_band / 1e3:.2f}, n = {len(bands)}"
+                         + (f", spread {max(bands) / min(bands) - 1.0:.0%}" if len(bands) > 1 else "") + ");") if bands else " band: not reached;"
+            print(f"  {k}: point " + " ".join(f"{f / 1e3:.2f}" for f in loads) + f" kN (mean {means[k][0] / 1e3:.2f}, n = {len(ok)}{seed});"
+                  + band_text + " plate work " + " ".join(f"{w:.1f}" for w in work) + f" J (mean {means[k][1]:.1f})")
+        change[frac] = {}
+        for a, b in zip(names, names[1:]):
+            if a not in means or b not in means:
+                continue
+            (fa, wa, ba), (fb, wb, bb) = means[a], means[b]
+            c_band = bb / ba - 1.0 if ba and bb else None
+            change[frac][(a, b)] = (fb / fa - 1.0, c_band)
+            band_text = f"band {c_band:+.1%} ({'pass' if abs(c_band) < TOLERANCE else 'FAIL'})" if c_band is not None else "band: not reached"
+            print(f"  {b} against {a}: point {fb / fa - 1.0:+.1%} ({'pass' if abs(fb / fa - 1.0) < TOLERANCE else 'FAIL'}), "
+                  f"{band_text}, plate work {wb / wa - 1.0:+.1%}")
     return final, change
 
 
@@ -141,6 +173,11 @@ def main(argv=None):
     import matplotlib.pyplot as plt
 
     args = sys.argv[1:] if argv is None else argv
+    if "--ensemble" in args:
+        ensemble_table(ENSEMBLE_S6)
+        print("\nthe session-4 pair (18.84 MPa beams, one seed per speed):")
+        ensemble_table({k: [f] for k, f in RUNS.items()})
+        return
     if "--ensemble-h10" in args:
         final, _ = ensemble_table(ENSEMBLE_H10)
         print("\nwith plate.ramp_time = 4 ms (runs stopped at 10.6 mm; the final displacement of the runs above):")
