@@ -94,7 +94,9 @@ class PlateRig:
         return self.current_speed / height * self.diameter / math.sqrt(pressure / self.density)
 
     def readings(self, state, kinetic_energy: float) -> dict:
-        """One history row's rig columns from a State (reads wall forces and positions)."""
+        """One history row's rig columns from a State (reads wall forces and positions).
+        ``kinetic_energy`` (J): that of the integrated dynamics (``kinetic_energy_inertial``, with the
+        mass scaling), the energy the plate's work feeds; ``kinetic_to_work`` is it over the plate work."""
         out = {}
         model = self.model
         if model.measure_count:

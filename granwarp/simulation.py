@@ -804,7 +804,7 @@ class Simulation:
                 row.update(energy_budget(model, self.state, dt, self.energy_reference, row))
                 if self.contacts is not None:
                     row["contacts"], row["max_overlap"] = self.contacts.read_stats()
-                row.update(self.rig.readings(self.state, row["kinetic_energy"]))
+                row.update(self.rig.readings(self.state, row["kinetic_energy_inertial"]))
                 history.write(row)
 
         def broken():

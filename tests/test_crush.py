@@ -116,7 +116,8 @@ def test_settle_closes_the_gap_between_meshed_grains(tmp_path):
 
 def test_reduced_crush_stops_at_stop_force_in_balance(tmp_path):
     """Check a 2-grain crush: the plate load rises, the run stops at the first step whose load reaches
-    stop_force, and base force plus side friction balance plate force plus weight within 10%."""
+    stop_force, base force plus side friction balance plate force plus weight within 10%, and the
+    kinetic-to-work column uses the mass-scaled kinetic energy."""
     cfg = _config(tmp_path, CRUSH)
     sim = gw.Simulation(cfg, out_dir=tmp_path / "out")
     result = sim.run()
@@ -136,6 +137,10 @@ def test_reduced_crush_stops_at_stop_force_in_balance(tmp_path):
     np.testing.assert_allclose(support, s["final_plate_force"] + s["bed_weight"], rtol=0.10)
     assert history["force_left"][-1] > 0.0
     assert (tmp_path / "out" / "load_displacement.png").stat().st_size > 10_000
+    # the kinetic energy against the plate work is that of the mass-scaled dynamics (S = 100 here)
+    worked = history["work_plate"] > 0.0
+    np.testing.assert_allclose(history["kinetic_to_work"][worked],
+                               history["kinetic_energy_inertial"][worked] / history["work_plate"][worked], rtol=1e-5)
 
 
 def test_plate_stops_at_stop_displacement(tmp_path):
