@@ -174,9 +174,25 @@ def main(argv=None):
 
     args = sys.argv[1:] if argv is None else argv
     if "--ensemble" in args:
-        ensemble_table(ENSEMBLE_S6)
+        final, _ = ensemble_table(ENSEMBLE_S6)
         print("\nthe session-4 pair (18.84 MPa beams, one seed per speed):")
         ensemble_table({k: [f] for k, f in RUNS.items()})
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        for k, (name, files) in enumerate(ENSEMBLE_S6.items()):
+            for j, f in enumerate(files):
+                h = gw.read_history(DATA / f)
+                ax.plot(h["plate_displacement"] * 1e3, h["plate_force"] * 1e-3, color=f"C{k}", lw=1.0, ls=("-", "--")[j % 2],
+                        label=f"{name}, seed {j + 1}")
+        for frac in FRACTIONS[:3]:
+            ax.axvspan((frac - BAND) * final * 1e3, (frac + BAND) * final * 1e3, color=("0.93", "0.86")[int(frac * 10) // 2 % 2], lw=0)
+            ax.axvline(frac * final * 1e3, color="0.5", lw=0.6, ls=":")
+        ax.set_xlabel("plate displacement (mm)")
+        ax.set_ylabel("plate force (kN)")
+        ax.set_title("crush12, 17.92 MPa beams: two seeds at three plate speeds (bands of the band means shaded)", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(ROOT / "docs" / "images" / "crush12_rate_s6.png", dpi=110)
         return
     if "--ensemble-h10" in args:
         final, _ = ensemble_table(ENSEMBLE_H10)
