@@ -11,6 +11,14 @@ length synchronizes around every kernel launch and every contact rebuild for the
 
     python benchmarks/bench.py --device cpu --grains 3 --mesh-size 0.005 --steps 100 --json out/bench.json
     python benchmarks/bench.py --device cuda:0 --grains 1000 --mesh-size 0.005 --steps 500
+    python benchmarks/bench.py --device cuda:0 --resume out/crush12 --steps 500   # deep in a crush
+
+``--resume DIR`` times the steps from a run's checkpoint (``DIR/checkpoint.npz``, written at the end
+of a run, on an interrupt and every ``output.checkpoint_interval``) instead of a fresh bed: the
+state of a bed deep in a crush, with its contacts, broken beams and fragments, which a warm-up from
+an intact bed does not reach. The run's config is used as it is (its stop force and stop
+displacement lifted so that the timed steps are all taken); ``--warmup`` defaults to 0 then, and
+``--grains``, ``--mesh-size``, ``--diameter``, ``--plate-velocity`` and ``--seed`` are the run's.
 
 Meshes come from the mesh cache (``$GRANWARP_CACHE``, default ``~/.cache/granwarp``) when gmsh is
 absent. Nothing is written but the optional JSON file. Exit code 2 on a bad argument.
@@ -255,23 +263,49 @@ def device_memory(dev):
     return int(wp.get_mempool_used_mem_current(dev)), int(wp.get_mempool_used_mem_high(dev))
 
 
-def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print):
-    """Build the bed, warm up, time ``steps`` steps and break them down. Returns the result dict
-    (the JSON's content)."""
+def resumed_simulation(run_dir, device):
+    """A Simulation continuing the run in ``run_dir`` from its checkpoint on ``device``, with the plate's
+    stop rules lifted (a resume-free change); raises UsageError for a folder that is not a run."""
+    from granwarp.checkpoint import CHECKPOINT_NAME, resume_simulation
+    from granwarp.config import load_config
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.toml").is_file() or not (run_dir / CHECKPOINT_NAME).is_file():
+        raise UsageError(f"--resume: {run_dir} holds no config.toml and {CHECKPOINT_NAME} of a granwarp run")
+    overrides = [f"simulation.device={device}"]
+    if load_config(run_dir / "config.toml")["plate"] is not None:
+        overrides += ["plate.stop_force=1.0e30", "plate.stop_displacement=1.0e3"]
+    return resume_simulation(run_dir, overrides, quiet=True)
+
+
+def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print,
+            resume=None):
+    """Build the bed (or continue the run in the folder ``resume`` from its checkpoint), warm up, time
+    ``steps`` steps and break them down. Returns the result dict (the JSON's content)."""
     import granwarp as gw
     from granwarp import config as config_mod
 
-    cfg = config_mod.validate(bed_config(grains, diameter, mesh_size, device, plate_velocity, seed))
     dev = wp.get_device(device)
     wp.synchronize_device(dev)
     mem_before = device_memory(dev)
     t0 = time.perf_counter()
-    sim = gw.Simulation(cfg)
+    if resume is None:
+        cfg = config_mod.validate(bed_config(grains, diameter, mesh_size, device, plate_velocity, seed))
+        sim = gw.Simulation(cfg)
+    else:
+        sim = resumed_simulation(resume, device)
+        cfg = sim.cfg
+        grains = sim.model.grain_count
+        diameters = config_mod.grain_diameters(cfg)
+        diameter = diameters[0] if len(diameters) == 1 else diameters
+        mesh_size, seed = cfg["grains"]["mesh_size"], cfg["simulation"]["seed"]
+        plate_velocity = cfg["plate"]["velocity"] if cfg["plate"] is not None else None
     setup_s = time.perf_counter() - t0
     model = sim.model
     if warmup == "auto":
-        warmup = auto_warmup(cfg, sim)
-    log(f"built {model.block_count} blocks, {model.beam_count} beams of {grains} grains in {setup_s:.1f} s "
+        warmup = auto_warmup(cfg, sim) if resume is None else 0
+    start = f"from {resume} at step {sim.step_count}" if resume is not None else f"of {grains} grains"
+    log(f"built {model.block_count} blocks, {model.beam_count} beams {start} in {setup_s:.1f} s "
         f"(dt {sim.dt:.3g} s); warm-up {warmup} steps")
     t0 = time.perf_counter()
     sim.advance(warmup)
@@ -313,6 +347,9 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "device_name": dev.name,
         "warp_version": wp.config.version,
         "grains": grains,
+        "resumed_from": None if resume is None else str(resume),
+        "start_step": sim.step_count - warmup - 2 * steps,
+        "broken_beams": int(model.beam_count - sim.state.beam_intact.numpy().sum()),
         "diameter": diameter,
         "mesh_size": mesh_size,
         "block_count": n,
@@ -355,8 +392,11 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
 def table(r) -> str:
     """The printed table of a result dict."""
     lines = [
-        (f"device {r['device']} ({r['device_name']}), warp {r['warp_version']}, "
-         f"{r['grains']} grains of {r['diameter'] * 1e3:g} mm at mesh {r['mesh_size'] * 1e3:g} mm, dt {r['dt']:.3g} s"),
+        (f"device {r['device']} ({r['device_name']}), warp {r['warp_version']}, {r['grains']} grains of "
+         + " and ".join(f"{d * 1e3:g}" for d in np.atleast_1d(r["diameter"]))
+         + f" mm at mesh {r['mesh_size'] * 1e3:g} mm, dt {r['dt']:.3g} s"
+         + (f", from {r['resumed_from']} at step {r['start_step']} ({r['broken_beams']:,} beams broken at the end)"
+            if r["resumed_from"] else "")),
         f"{'block_count':<42}{r['block_count']:>14,}",
         f"{'beam_count':<42}{r['beam_count']:>14,}",
         f"{'mean active contacts':<42}{r['mean_active_contacts']:>14,.0f}",
@@ -395,6 +435,8 @@ def parse_args(argv):
     p.add_argument("--plate-velocity", type=float, default=0.5, help="plate speed (m/s)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="time the steps from the checkpoint of the run in DIR (a bed deep in a crush) instead of a fresh bed")
     a = p.parse_args(argv)
     if a.grains < 1:
         raise UsageError(f"--grains must be at least 1 (got {a.grains})")
@@ -427,7 +469,7 @@ def main(argv=None) -> int:
     try:
         a = parse_args(argv)
         r = measure(a.grains, a.mesh_size, a.steps, a.warmup, a.device, a.diameter, a.plate_velocity, a.seed,
-                    log=lambda s: print(s, file=sys.stderr))
+                    log=lambda s: print(s, file=sys.stderr), resume=a.resume)
     except (UsageError, GranwarpError) as e:
         print(f"bench: {e}", file=sys.stderr)
         return 2

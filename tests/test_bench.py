@@ -50,3 +50,52 @@ def test_bench_refuses_bad_arguments(args, message, capsys):
     assert _bench().main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert message in err[-1]
+
+
+def test_bench_resumes_a_crush_from_its_checkpoint(tmp_path, capsys):
+    """Crush two coarse grains until beams break, then time steps from that run's checkpoint: the
+    figures are there, the bed starts where the run ended (its broken beams and the plate load), and a
+    folder without a checkpoint exits 2."""
+    from granwarp.cli import main as cli_main
+
+    cfg = tmp_path / "crush.toml"
+    cfg.write_text(_CRUSH)
+    assert cli_main(["run", str(cfg), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    capsys.readouterr()
+    out = tmp_path / "bench.json"
+    rc = _bench().main(["--device", "cpu", "--resume", str(tmp_path / "run"), "--steps", "10", "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["resumed_from"] == str(tmp_path / "run") and r["warmup"] == 0
+    assert r["start_step"] == summary["steps"]
+    assert r["block_count"] == summary["block_count"] and r["grains"] == 2
+    assert r["broken_beams"] >= summary["broken_beams"] > 0
+    assert r["plate_force_start"] > 0 and math.isfinite(r["tet_steps_per_second"]) and r["tet_steps_per_second"] > 0
+    assert "from " in capsys.readouterr().out
+    assert _bench().main(["--resume", str(tmp_path)]) == 2
+    assert "holds no config.toml" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+_CRUSH = """
+[simulation]
+duration = 0.1
+mass_scaling = 100.0
+damping = 0.3
+[material]
+tensile_strength = 1.0e5
+shear_strength = 3.0e5
+[grains]
+diameter = 0.04
+mesh_size = 0.015
+settle = true
+centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
+[container]
+lower = [0.0, 0.0, 0.0]
+upper = [0.0802, 0.0402, 0.2]
+[plate]
+velocity = 0.5
+stop_displacement = 1.5e-3
+[output]
+frames = 0
+"""
