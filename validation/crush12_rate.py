@@ -38,11 +38,13 @@ RUNS_H10 = {
     "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
     "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
 }
-#: the 10 mm rig with two or three orientation seeds per speed (session 5; the seed-2 runs stop at
-#: 16.5 mm, the seed-3 runs at 5.6 mm: they count at 20% only)
+#: the 10 mm rig with two or three orientation seeds per speed (session 5; seeds 1-2 resumed to 18 mm
+#: in session 6, the seed-3 runs stop at 5.6 mm: they count at 20% only; 0.125 m/s: session 6)
 ENSEMBLE_H10 = {
     "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv", "history_cal_h10_v0.5_S100_s2.csv", "history_cal_h10_v0.5_S100_s3.csv"],
     "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv", "history_cal_h10_v0.25_S100_s2.csv", "history_cal_h10_v0.25_S100_s3.csv"],
+    # session 6, the current code, stopped at 8.2 mm (the 10-30% band)
+    "v = 0.125 m/s": ["history_cal_h10_v0.125_S100.csv", "history_cal_h10_v0.125_S100_s2.csv"],
 }
 #: the same with the plate speed ramped up over 4 ms (session 5; stopped at 10.6 mm)
 RAMP_H10 = {
