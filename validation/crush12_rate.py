@@ -38,8 +38,8 @@ RUNS_H10 = {
     "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
     "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
 }
-#: the 10 mm rig with two or three orientation seeds per speed (session 5; seeds 1-2 resumed to 18 mm
-#: in session 6, the seed-3 runs stop at 5.6 mm: they count at 20% only; 0.125 m/s: session 6)
+#: the 10 mm rig with three orientation seeds per speed (session 5; all resumed to 18 mm
+#: in session 6 but the 0.5 m/s seed-1 run, which went to 50 kN; 0.125 m/s: session 6, to 8.2 mm)
 ENSEMBLE_H10 = {
     "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv", "history_cal_h10_v0.5_S100_s2.csv", "history_cal_h10_v0.5_S100_s3.csv"],
     "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv", "history_cal_h10_v0.25_S100_s2.csv", "history_cal_h10_v0.25_S100_s3.csv"],
