@@ -302,9 +302,10 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         plate_velocity = cfg["plate"]["velocity"] if cfg["plate"] is not None else None
     setup_s = time.perf_counter() - t0
     model = sim.model
+    start_step = sim.step_count
     if warmup == "auto":
         warmup = auto_warmup(cfg, sim) if resume is None else 0
-    start = f"from {resume} at step {sim.step_count}" if resume is not None else f"of {grains} grains"
+    start = f"from {resume} at step {start_step}" if resume is not None else f"of {grains} grains"
     log(f"built {model.block_count} blocks, {model.beam_count} beams {start} in {setup_s:.1f} s "
         f"(dt {sim.dt:.3g} s); warm-up {warmup} steps")
     t0 = time.perf_counter()
@@ -348,7 +349,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "warp_version": wp.config.version,
         "grains": grains,
         "resumed_from": None if resume is None else str(resume),
-        "start_step": sim.step_count - warmup - 2 * steps,
+        "start_step": start_step,
         "broken_beams": int(model.beam_count - sim.state.beam_intact.numpy().sum()),
         "diameter": diameter,
         "mesh_size": mesh_size,

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import pytest
+from helpers import CRUSH
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench.py"
 
@@ -59,8 +60,11 @@ def test_bench_resumes_a_crush_from_its_checkpoint(tmp_path, capsys):
     from granwarp.cli import main as cli_main
 
     cfg = tmp_path / "crush.toml"
-    cfg.write_text(_CRUSH)
-    assert cli_main(["run", str(cfg), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    cfg.write_text(CRUSH)
+    weak = ["material.unbreakable=false", "material.tensile_strength=1e5", "material.shear_strength=3e5",
+            "plate.velocity=0.5", "plate.stop_force=1e6", "plate.stop_displacement=1.5e-3"]
+    sets = [arg for s in weak for arg in ("--set", s)]
+    assert cli_main(["run", str(cfg), "--out", str(tmp_path / "run"), "--quiet", *sets]) == 0
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     capsys.readouterr()
     out = tmp_path / "bench.json"
@@ -76,26 +80,3 @@ def test_bench_resumes_a_crush_from_its_checkpoint(tmp_path, capsys):
     assert _bench().main(["--resume", str(tmp_path)]) == 2
     assert "holds no config.toml" in capsys.readouterr().err.strip().splitlines()[-1]
 
-
-_CRUSH = """
-[simulation]
-duration = 0.1
-mass_scaling = 100.0
-damping = 0.3
-[material]
-tensile_strength = 1.0e5
-shear_strength = 3.0e5
-[grains]
-diameter = 0.04
-mesh_size = 0.015
-settle = true
-centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
-[container]
-lower = [0.0, 0.0, 0.0]
-upper = [0.0802, 0.0402, 0.2]
-[plate]
-velocity = 0.5
-stop_displacement = 1.5e-3
-[output]
-frames = 0
-"""

@@ -11,35 +11,7 @@ from granwarp.cli import main
 from granwarp.contact import common_plane
 from granwarp.packing import assign_diameters, box_walls, deposit_spheres
 from granwarp.simulation import build_grains
-
-CRUSH = """
-[simulation]
-duration = 0.1
-mass_scaling = 100.0
-damping = 0.3
-output_interval = 2.0e-4
-[material]
-unbreakable = true
-[grains]
-diameter = 0.04
-mesh_size = 0.012
-settle = true
-centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
-[container]
-lower = [0.0, 0.0, 0.0]
-upper = [0.0802, 0.0402, 0.2]
-friction = 0.3
-[plate]
-velocity = 0.05
-stop_force = 1000.0
-friction = 0.3
-[[measuring_points]]
-name = "left"
-center = [0.02, 0.02, 0.0]
-radius = 0.012
-[output]
-frames = 0
-"""
+from helpers import CRUSH
 
 
 def _config(tmp_path, text, overrides=()):

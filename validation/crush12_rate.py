@@ -160,12 +160,23 @@ def ensemble_table(groups, final=None):
             if a not in means or b not in means:
                 continue
             (fa, wa, ba), (fb, wb, bb) = means[a], means[b]
-            c_band = bb / ba - 1.0 if ba and bb else None
+            c_band = bb / ba - 1.0 if ba is not None and bb is not None else None
             change[frac][(a, b)] = (fb / fa - 1.0, c_band)
             band_text = f"band {c_band:+.1%} ({'pass' if abs(c_band) < TOLERANCE else 'FAIL'})" if c_band is not None else "band: not reached"
             print(f"  {b} against {a}: point {fb / fa - 1.0:+.1%} ({'pass' if abs(fb / fa - 1.0) < TOLERANCE else 'FAIL'}), "
                   f"{band_text}, plate work {wb / wa - 1.0:+.1%}")
     return final, change
+
+
+def _finish(fig, ax, ylabel, title, name):
+    """Label, grid and legend the load axes and save the figure as docs/images/``name``."""
+    ax.set_xlabel("plate displacement (mm)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ROOT / "docs" / "images" / name, dpi=110)
 
 
 def main(argv=None):
@@ -188,13 +199,8 @@ def main(argv=None):
         for frac in FRACTIONS[:3]:
             ax.axvspan((frac - BAND) * final * 1e3, (frac + BAND) * final * 1e3, color=("0.93", "0.86")[int(frac * 10) // 2 % 2], lw=0)
             ax.axvline(frac * final * 1e3, color="0.5", lw=0.6, ls=":")
-        ax.set_xlabel("plate displacement (mm)")
-        ax.set_ylabel("plate force (kN)")
-        ax.set_title("crush12, 17.92 MPa beams: two seeds at three plate speeds (bands of the band means shaded)", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(ROOT / "docs" / "images" / "crush12_rate_s6.png", dpi=110)
+        _finish(fig, ax, "plate force (kN)", "crush12, 17.92 MPa beams: two seeds at three plate speeds (bands of the band means shaded)",
+                "crush12_rate_s6.png")
         return
     if "--ensemble-h10" in args:
         final, _ = ensemble_table(ENSEMBLE_H10)
@@ -213,13 +219,7 @@ def main(argv=None):
     final = min(h["plate_displacement"][-1] for h in hist.values())
     for frac in FRACTIONS[:3]:
         ax.axvline(frac * final * 1e3, color="0.6", lw=0.6, ls=":")
-    ax.set_xlabel("plate displacement (mm)")
-    ax.set_ylabel("force (kN)")
-    ax.set_title("crush12 (calibrated beams): load against plate travel at two plate speeds")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(ROOT / "docs" / "images" / "crush12_rate.png", dpi=110)
+    _finish(fig, ax, "force (kN)", "crush12 (calibrated beams): load against plate travel at two plate speeds", "crush12_rate.png")
 
 
 if __name__ == "__main__":
