@@ -69,8 +69,14 @@ def test_in_place_steps_match_two_state_steps(device):
         if n % 50 == 0:
             touched |= check_mask(model, one).any(axis=0)
     other = two[steps % 2]
+    # On the CPU both paths add the same float32 terms in the same order. On CUDA the beam and wall
+    # forces are summed by atomics in a varying order, and the two paths part by round-off that 6000
+    # steps of contact grow: the H100 gave 4e-9 m on displacements of 4e-3 m (about 10 ulp of the
+    # largest). There the floor is 1e-5 of the field's largest entry (about 100 ulp).
     for name in ("block_displacement", "block_velocity", "block_angular_velocity", "wall_tangential", "wall_normal_spring"):
-        np.testing.assert_allclose(getattr(one, name).numpy(), getattr(other, name).numpy(), rtol=1e-5, atol=1e-9, err_msg=name)
+        want = getattr(other, name).numpy()
+        atol = 1e-9 if device == "cpu" else 1e-5 * float(np.abs(want).max())
+        np.testing.assert_allclose(getattr(one, name).numpy(), want, rtol=1e-5, atol=atol, err_msg=name)
     np.testing.assert_array_equal(one.block_wall_mask.numpy(), other.block_wall_mask.numpy())
     for name in ("block_energy_contact_loss", "block_energy_dashpot", "wall_contact_work"):
         np.testing.assert_allclose(getattr(one, name).numpy().sum(), getattr(other, name).numpy().sum(), rtol=1e-5, atol=1e-12, err_msg=name)

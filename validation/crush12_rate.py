@@ -51,14 +51,18 @@ RAMP_H10 = {
     "ramp, v = 0.5 m/s": ["history_cal_h10_ramp4ms_v0.5_S100.csv", "history_cal_h10_ramp4ms_v0.5_S100_s2.csv"],
     "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv", "history_cal_h10_ramp4ms_v0.25_S100_s2.csv"],
 }
-#: the example with the session-5 beams (17.92 MPa) on an H100, session 6: seeds 1 and 2 at 0.5, 0.25
-#: and 0.125 m/s (the 0.5 m/s seed-1 run to 50 kN, the seed-2 run to 17.5 mm; the slower runs were
-#: stopped at 12.7-13.9 mm and 8.2 mm when the session's device time ran out)
-ENSEMBLE_S6 = {
-    "v = 0.5 m/s": ["history_s6_v0.5_S100_s1.csv", "history_s6_v0.5_S100_s2.csv"],
-    "v = 0.25 m/s": ["history_s6_v0.25_S100_s1.csv", "history_s6_v0.25_S100_s2.csv"],
+#: the example with the session-5 beams (17.92 MPa) on an H100: orientation seeds 1-5 at 0.5 and
+#: 0.25 m/s, one run each (0.5 m/s seed 1: session 6, to 50 kN; seed 2: session 6, to 17.5 mm; the
+#: rest: session 7, to 17.2 mm, the same physics code), seeds 1-2 at 0.125 m/s (session 6, 8.2 mm)
+ENSEMBLE_5MM = {
+    "v = 0.5 m/s": ["history_s6_v0.5_S100_s1.csv", "history_s6_v0.5_S100_s2.csv"]
+    + [f"history_s7_v0.5_S100_s{s}.csv" for s in (3, 4, 5)],
+    "v = 0.25 m/s": [f"history_s7_v0.25_S100_s{s}.csv" for s in (1, 2, 3, 4, 5)],
     "v = 0.125 m/s": ["history_s6_v0.125_S100_s1.csv", "history_s6_v0.125_S100_s2.csv"],
 }
+#: the same run twice (same code, config and seed, 0.25 m/s, H100): session 6's, stopped at 12.7 and
+#: 13.9 mm, and session 7's. They part because the GPU's float32 atomic sums add in a varying order.
+REPEATS_5MM = {f"seed {s}": (f"history_s6_v0.25_S100_s{s}.csv", f"history_s7_v0.25_S100_s{s}.csv") for s in (1, 2)}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 BAND = 0.1  # the band mean at a fraction f is the mean plate force over (f - BAND, f + BAND) x final
 STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
@@ -120,6 +124,17 @@ def table(runs):
     return hist, change
 
 
+def _change_error(a, b):
+    """`` +- e`` for the relative change of mean(b) from mean(a): one standard error of the ratio of
+    the two seed means (each std / sqrt(n), n - 1 in the std), from first-order propagation; empty
+    when either side has fewer than two seeds."""
+    if len(a) < 2 or len(b) < 2:
+        return ""
+    ma, mb = np.mean(a), np.mean(b)
+    ra, rb = np.std(a, ddof=1) / np.sqrt(len(a)) / ma, np.std(b, ddof=1) / np.sqrt(len(b)) / mb
+    return f" +- {mb / ma * np.hypot(ra, rb):.1%}"
+
+
 def ensemble_table(groups, final=None):
     """Per-seed plate loads at 20/40/60% of the final displacement, two ways: the point load (kN, mean
     of the rows within +-0.5 mm) and the band mean (kN, :func:`band_mean` over +-10% of the final
@@ -138,7 +153,7 @@ def ensemble_table(groups, final=None):
     for frac in FRACTIONS[:3]:
         x, lo, hi = frac * final, (frac - BAND) * final, (frac + BAND) * final
         print(f"{frac:.0%} ({x * 1e3:.1f} mm; band {lo * 1e3:.1f}-{hi * 1e3:.1f} mm):")
-        means = {}
+        means, samples = {}, {}
         for k, hs in hist.items():
             ok = [h for h in hs if h["plate_displacement"][-1] >= x + 0.5e-3]
             if not ok:
@@ -150,6 +165,7 @@ def ensemble_table(groups, final=None):
             bands = [band_mean(h, lo, hi) for h in inband]
             m_band = float(np.mean(bands)) if bands else None
             means[k] = (float(np.mean(loads)), float(np.mean(work)), m_band)
+            samples[k] = (loads, bands)
             seed = f", seed spread {max(loads) / min(loads) - 1.0:.0%}" if len(loads) > 1 else ""
             band_text = (" band " + " ".join(f"{b / 1e3:.2f}" for b in bands) + f" kN (mean {m_band / 1e3:.2f}, n = {len(bands)}"
                          + (f", spread {max(bands) / min(bands) - 1.0:.0%}" if len(bands) > 1 else "") + ");") if bands else " band: not reached;"
@@ -162,10 +178,32 @@ def ensemble_table(groups, final=None):
             (fa, wa, ba), (fb, wb, bb) = means[a], means[b]
             c_band = bb / ba - 1.0 if ba is not None and bb is not None else None
             change[frac][(a, b)] = (fb / fa - 1.0, c_band)
-            band_text = f"band {c_band:+.1%} ({'pass' if abs(c_band) < TOLERANCE else 'FAIL'})" if c_band is not None else "band: not reached"
-            print(f"  {b} against {a}: point {fb / fa - 1.0:+.1%} ({'pass' if abs(fb / fa - 1.0) < TOLERANCE else 'FAIL'}), "
+            se_point, se_band = (_change_error(samples[a][i], samples[b][i]) for i in (0, 1))
+            band_text = (f"band {c_band:+.1%}{se_band} ({'pass' if abs(c_band) < TOLERANCE else 'FAIL'})"
+                         if c_band is not None else "band: not reached")
+            print(f"  {b} against {a}: point {fb / fa - 1.0:+.1%}{se_point} ({'pass' if abs(fb / fa - 1.0) < TOLERANCE else 'FAIL'}), "
                   f"{band_text}, plate work {wb / wa - 1.0:+.1%}")
     return final, change
+
+
+def repeat_table(pairs, final):
+    """Print the point load and band mean of the same run made twice (``pairs``: name -> two history
+    files) at 20/40/60% of ``final`` (m), where both runs reach: the part of the seed spread that is
+    not the orientations but the chaotic growth of round-off."""
+    print("\nthe same run twice (same seed and code, two sessions):")
+    for name, files in pairs.items():
+        a, b = (gw.read_history(DATA / f) for f in files)
+        end = min(a["plate_displacement"][-1], b["plate_displacement"][-1])
+        cells = []
+        for frac in FRACTIONS[:3]:
+            x, lo, hi = frac * final, (frac - BAND) * final, (frac + BAND) * final
+            if end < hi:
+                continue
+            pa, pb = window_mean(a, x, "plate_force"), window_mean(b, x, "plate_force")
+            ba, bb = band_mean(a, lo, hi), band_mean(b, lo, hi)
+            cells.append(f"{frac:.0%}: point {pa / 1e3:.2f} / {pb / 1e3:.2f} kN ({pb / pa - 1.0:+.1%}), "
+                         f"band {ba / 1e3:.2f} / {bb / 1e3:.2f} kN ({bb / ba - 1.0:+.1%})")
+        print(f"  {name}: " + "; ".join(cells))
 
 
 def _finish(fig, ax, ylabel, title, name):
@@ -187,20 +225,26 @@ def main(argv=None):
 
     args = sys.argv[1:] if argv is None else argv
     if "--ensemble" in args:
-        final, _ = ensemble_table(ENSEMBLE_S6)
+        final, _ = ensemble_table(ENSEMBLE_5MM)
+        repeat_table(REPEATS_5MM, final)
         print("\nthe session-4 pair (18.84 MPa beams, one seed per speed):")
         ensemble_table({k: [f] for k, f in RUNS.items()})
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
-        for k, (name, files) in enumerate(ENSEMBLE_S6.items()):
-            for j, f in enumerate(files):
-                h = gw.read_history(DATA / f)
-                ax.plot(h["plate_displacement"] * 1e3, h["plate_force"] * 1e-3, color=f"C{k}", lw=1.0, ls=("-", "--")[j % 2],
-                        label=f"{name}, seed {j + 1}")
+        grid = np.linspace(0.0, final, 600)
+        for k, (name, files) in enumerate(ENSEMBLE_5MM.items()):
+            hs = [gw.read_history(DATA / f) for f in files]
+            for h in hs:
+                ax.plot(h["plate_displacement"] * 1e3, h["plate_force"] * 1e-3, color=f"C{k}", lw=0.5, alpha=0.35)
+            reach = min(h["plate_displacement"][-1] for h in hs)
+            g = grid[grid <= reach]
+            mean = np.mean([np.interp(g, h["plate_displacement"], h["plate_force"]) for h in hs], axis=0)
+            ax.plot(g * 1e3, mean * 1e-3, color=f"C{k}", lw=1.8, label=f"{name}: mean of {len(hs)} seeds (thin: each seed)")
         for frac in FRACTIONS[:3]:
             ax.axvspan((frac - BAND) * final * 1e3, (frac + BAND) * final * 1e3, color=("0.93", "0.86")[int(frac * 10) // 2 % 2], lw=0)
             ax.axvline(frac * final * 1e3, color="0.5", lw=0.6, ls=":")
-        _finish(fig, ax, "plate force (kN)", "crush12, 17.92 MPa beams: two seeds at three plate speeds (bands of the band means shaded)",
-                "crush12_rate_s6.png")
+        ax.set_xlim(0.0, final * 1e3)
+        _finish(fig, ax, "plate force (kN)", "crush12, 17.92 MPa beams: seeds at three plate speeds (bands of the band means shaded)",
+                "crush12_rate_5mm.png")
         return
     if "--ensemble-h10" in args:
         final, _ = ensemble_table(ENSEMBLE_H10)
