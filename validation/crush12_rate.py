@@ -186,6 +186,22 @@ def ensemble_table(groups, final=None):
     return final, change
 
 
+def window_table(groups, final, halves=(0.1, 0.075, 0.05, 0.025)):
+    """Print the change of the seed-mean band load between the first two speeds of ``groups`` at
+    20/40/60% of ``final`` (m) for bands of half-width ``halves`` (fractions of ``final``; 0.1 is
+    :data:`BAND`): how much the verdict depends on the width of the band, with one standard error."""
+    hist = [[gw.read_history(DATA / f) for f in files] for files in list(groups.values())[:2]]
+    names = list(groups)[:2]
+    print(f"\n{names[1]} against {names[0]}, band mean by half-width of the band:")
+    for half in halves:
+        cells = []
+        for frac in FRACTIONS[:3]:
+            lo, hi = (frac - half) * final, (frac + half) * final
+            a, b = ([band_mean(h, lo, hi) for h in hs if h["plate_displacement"][-1] >= hi] for hs in hist)
+            cells.append(f"{frac:.0%}: {np.mean(b) / np.mean(a) - 1.0:+.1%}{_change_error(a, b)}")
+        print(f"  +-{half:.1%} of the final ({half * final * 1e3:.1f} mm): " + "; ".join(cells))
+
+
 def repeat_table(pairs, final):
     """Print the point load and band mean of the same run made twice (``pairs``: name -> two history
     files) at 20/40/60% of ``final`` (m), where both runs reach: the part of the seed spread that is
@@ -226,6 +242,7 @@ def main(argv=None):
     args = sys.argv[1:] if argv is None else argv
     if "--ensemble" in args:
         final, _ = ensemble_table(ENSEMBLE_5MM)
+        window_table(ENSEMBLE_5MM, final)
         repeat_table(REPEATS_5MM, final)
         print("\nthe session-4 pair (18.84 MPa beams, one seed per speed):")
         ensemble_table({k: [f] for k, f in RUNS.items()})
