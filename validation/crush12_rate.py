@@ -9,10 +9,13 @@ of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [-
 same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two or three orientation
 seeds per speed and with a plate ramp, the criterion on the seed means and the plate work, beside
 the seed spread of a single run; ``--ensemble``: the example with the current beams on an H100,
-two seeds at each of three speeds). The ensemble tables also give the band mean, the mean plate
-force over +-10% of the final displacement about each point (the plate work over the band divided
-by its width), which averages over the saw-tooth of single grains splitting.)"""
+five seeds at 0.5 and 0.25 m/s and two at 0.125 m/s, the change by band width, the same run made
+twice, and docs/images/crush12_rate_5mm.png). The ensemble tables also give the band mean, the
+mean plate force over +-10% of the final displacement about each point (the plate work over the
+band divided by its width), which averages over the saw-tooth of single grains splitting, and one
+standard error of each change from the seed scatter.)"""
 
+import itertools
 import sys
 from pathlib import Path
 
@@ -172,7 +175,7 @@ def ensemble_table(groups, final=None):
             print(f"  {k}: point " + " ".join(f"{f / 1e3:.2f}" for f in loads) + f" kN (mean {means[k][0] / 1e3:.2f}, n = {len(ok)}{seed});"
                   + band_text + " plate work " + " ".join(f"{w:.1f}" for w in work) + f" J (mean {means[k][1]:.1f})")
         change[frac] = {}
-        for a, b in zip(names, names[1:]):
+        for a, b in itertools.pairwise(names):
             if a not in means or b not in means:
                 continue
             (fa, wa, ba), (fb, wb, bb) = means[a], means[b]
