@@ -41,13 +41,14 @@ RUNS_H10 = {
     "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
     "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
 }
-#: the 10 mm rig with three orientation seeds per speed (session 5; all resumed to 18 mm
-#: in session 6 but the 0.5 m/s seed-1 run, which went to 50 kN; 0.125 m/s: session 6, to 8.2 mm)
+#: the 10 mm rig with four orientation seeds per speed (seeds 1-3 session 5, all resumed to 18 mm
+#: in session 6 but the 0.5 m/s seed-1 run, which went to 50 kN; seed 4 session 7; 0.125 m/s: to 8.2 mm)
 ENSEMBLE_H10 = {
-    "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv", "history_cal_h10_v0.5_S100_s2.csv", "history_cal_h10_v0.5_S100_s3.csv"],
-    "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv", "history_cal_h10_v0.25_S100_s2.csv", "history_cal_h10_v0.25_S100_s3.csv"],
-    # session 6, the current code, stopped at 8.2 mm (the 10-30% band)
-    "v = 0.125 m/s": ["history_cal_h10_v0.125_S100.csv", "history_cal_h10_v0.125_S100_s2.csv"],
+    # seed 4: session 7, the same session-4 code, to 18 mm
+    "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv"] + [f"history_cal_h10_v0.5_S100_s{s}.csv" for s in (2, 3, 4)],
+    "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv"] + [f"history_cal_h10_v0.25_S100_s{s}.csv" for s in (2, 3, 4)],
+    # seeds 1-2 session 6, seed 3 session 7, the current code, stopped at 8.2 mm (the 10-30% band)
+    "v = 0.125 m/s": ["history_cal_h10_v0.125_S100.csv", "history_cal_h10_v0.125_S100_s2.csv", "history_cal_h10_v0.125_S100_s3.csv"],
 }
 #: the same with the plate speed ramped up over 4 ms (session 5; stopped at 10.6 mm)
 RAMP_H10 = {
