@@ -21,21 +21,22 @@ def test_band_mean_is_the_mean_force_of_the_work_curve():
 
 
 def test_change_error_matches_the_scatter_of_simulated_ensembles():
-    """Check that the quoted standard error of mean(b) / mean(a) - 1 for five seeds per speed is the
-    standard deviation of that change over many simulated five-seed ensembles (drawn with the seed
-    scatter of the crush12 20% loads: 20% and 15% of the mean), within 20%."""
+    """Check that the standard error quoted for mean(b) / mean(a) - 1 with five seeds per speed is,
+    in root mean square over simulated five-seed ensembles, the standard deviation of that change
+    across them (drawn with the seed scatter of the crush12 20% loads: 20% and 15% of the mean)."""
     rng = np.random.default_rng(7)
     n, trials = 5, 20000
     a = rng.normal(8.0, 1.6, size=(trials, n))
     b = rng.normal(9.0, 1.35, size=(trials, n))
     changes = b.mean(axis=1) / a.mean(axis=1) - 1.0
-    quoted = np.array([float(crush12_rate._change_error(a[i], b[i]).split("+-")[1].strip(" %")) / 100.0 for i in range(500)])
-    # the quoted error is an estimate from each ensemble's own scatter; its median over ensembles
-    # against the true spread (sample stds of 5 draws scatter by about 35%, hence the 20% band)
-    np.testing.assert_allclose(np.median(quoted), changes.std(), rtol=0.2)
+    quoted = np.array([crush12_rate.change_error(a[i], b[i]) for i in range(4000)])
+    # The n - 1 variance is unbiased, so the rms quoted error meets the true spread up to the
+    # first-order propagation (about 1% here) and sampling (4000 ensembles: about 1%); a std with
+    # n in place of n - 1 reads 10% low, a dropped mean(b) / mean(a) factor 13% low.
+    np.testing.assert_allclose(np.sqrt(np.mean(quoted**2)), changes.std(), rtol=0.04)
 
 
 def test_change_error_is_empty_for_one_seed():
     """Check that a change with a single seed on either side is given without an error estimate."""
-    assert crush12_rate._change_error([1.0], [1.0, 2.0]) == ""
-    assert crush12_rate._change_error([1.0, 2.0], [3.0]) == ""
+    assert crush12_rate.change_error([1.0], [1.0, 2.0]) is None
+    assert crush12_rate.change_error([1.0, 2.0], [3.0]) is None

@@ -6,7 +6,7 @@ The load "at" a displacement is the mean of the history rows within +-0.5 mm of 
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
 of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble | --ensemble-h10]
 (``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
-same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with two or three orientation
+same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with three or four orientation
 seeds per speed and with a plate ramp, the criterion on the seed means and the plate work, beside
 the seed spread of a single run; ``--ensemble``: the example with the current beams on an H100,
 five seeds at 0.5 and 0.25 m/s and two at 0.125 m/s, the change by band width, the same run made
@@ -128,15 +128,23 @@ def table(runs):
     return hist, change
 
 
-def _change_error(a, b):
-    """`` +- e`` for the relative change of mean(b) from mean(a): one standard error of the ratio of
-    the two seed means (each std / sqrt(n), n - 1 in the std), from first-order propagation; empty
-    when either side has fewer than two seeds."""
+def change_error(a, b):
+    """One standard error (a fraction) of the relative change of mean(b) from mean(a), from
+    first-order propagation of the two seed means' standard errors (each std / sqrt(n), n - 1 in the
+    std), treating the two sets as independent (they share orientation seeds, and the per-seed loads
+    correlate weakly across speeds, so this errs on the large side); None when either side has fewer
+    than two seeds."""
     if len(a) < 2 or len(b) < 2:
-        return ""
+        return None
     ma, mb = np.mean(a), np.mean(b)
     ra, rb = np.std(a, ddof=1) / np.sqrt(len(a)) / ma, np.std(b, ddof=1) / np.sqrt(len(b)) / mb
-    return f" +- {mb / ma * np.hypot(ra, rb):.1%}"
+    return float(mb / ma * np.hypot(ra, rb))
+
+
+def _pm(a, b):
+    """`` +- e`` (percent) for :func:`change_error`, or empty when it has none."""
+    e = change_error(a, b)
+    return "" if e is None else f" +- {e:.1%}"
 
 
 def ensemble_table(groups, final=None):
@@ -182,7 +190,7 @@ def ensemble_table(groups, final=None):
             (fa, wa, ba), (fb, wb, bb) = means[a], means[b]
             c_band = bb / ba - 1.0 if ba is not None and bb is not None else None
             change[frac][(a, b)] = (fb / fa - 1.0, c_band)
-            se_point, se_band = (_change_error(samples[a][i], samples[b][i]) for i in (0, 1))
+            se_point, se_band = (_pm(samples[a][i], samples[b][i]) for i in (0, 1))
             band_text = (f"band {c_band:+.1%}{se_band} ({'pass' if abs(c_band) < TOLERANCE else 'FAIL'})"
                          if c_band is not None else "band: not reached")
             print(f"  {b} against {a}: point {fb / fa - 1.0:+.1%}{se_point} ({'pass' if abs(fb / fa - 1.0) < TOLERANCE else 'FAIL'}), "
@@ -202,7 +210,7 @@ def window_table(groups, final, halves=(0.1, 0.075, 0.05, 0.025)):
         for frac in FRACTIONS[:3]:
             lo, hi = (frac - half) * final, (frac + half) * final
             a, b = ([band_mean(h, lo, hi) for h in hs if h["plate_displacement"][-1] >= hi] for hs in hist)
-            cells.append(f"{frac:.0%}: {np.mean(b) / np.mean(a) - 1.0:+.1%}{_change_error(a, b)}")
+            cells.append(f"{frac:.0%}: {np.mean(b) / np.mean(a) - 1.0:+.1%}{_pm(a, b)}" if a and b else f"{frac:.0%}: not reached")
         print(f"  +-{half:.1%} of the final ({half * final * 1e3:.1f} mm): " + "; ".join(cells))
 
 
@@ -218,6 +226,7 @@ def repeat_table(pairs, final):
         for frac in FRACTIONS[:3]:
             x, lo, hi = frac * final, (frac - BAND) * final, (frac + BAND) * final
             if end < hi:
+                cells.append(f"{frac:.0%}: not reached (the runs end at {end * 1e3:.1f} mm)")
                 continue
             pa, pb = window_mean(a, x, "plate_force"), window_mean(b, x, "plate_force")
             ba, bb = band_mean(a, lo, hi), band_mean(b, lo, hi)
