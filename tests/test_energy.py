@@ -7,8 +7,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from helpers import DEVICES, bipyramid
-from test_crush import CRUSH
+from helpers import CRUSH, DEVICES, bipyramid
 
 import granwarp as gw
 from granwarp.builder import Material, ModelBuilder, initial_block_velocities

@@ -50,10 +50,11 @@ ENSEMBLE_H10 = {
     # seeds 1-2 session 6, seed 3 session 7, the current code, stopped at 8.2 mm (the 10-30% band)
     "v = 0.125 m/s": ["history_cal_h10_v0.125_S100.csv", "history_cal_h10_v0.125_S100_s2.csv", "history_cal_h10_v0.125_S100_s3.csv"],
 }
-#: the same with the plate speed ramped up over 4 ms (session 5; stopped at 10.6 mm)
+#: the same with the plate speed ramped up over 4 ms (session 5; seeds 1-2 at 0.5 m/s, seed 1 at 0.25 m/s;
+#: stopped at 10.6 mm)
 RAMP_H10 = {
     "ramp, v = 0.5 m/s": ["history_cal_h10_ramp4ms_v0.5_S100.csv", "history_cal_h10_ramp4ms_v0.5_S100_s2.csv"],
-    "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv", "history_cal_h10_ramp4ms_v0.25_S100_s2.csv"],
+    "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv"],
 }
 #: the example with the session-5 beams (17.92 MPa) on an H100: orientation seeds 1-5 at 0.5 and
 #: 0.25 m/s, one run each (0.5 m/s seed 1: session 6, to 50 kN; seed 2: session 6, to 17.5 mm; the
@@ -85,6 +86,11 @@ def band_mean(h, lo, hi):
     band (the run's own energy account, integrated every step) divided by its width."""
     d, w = h["plate_displacement"], h["work_plate"]
     return float((np.interp(hi, d, w) - np.interp(lo, d, w)) / (hi - lo))
+
+
+def band_means(histories, lo, hi):
+    """:func:`band_mean` over ``lo``..``hi`` (m) of each history that reaches ``hi``."""
+    return [band_mean(h, lo, hi) for h in histories if h["plate_displacement"][-1] >= hi]
 
 
 def final_displacement(histories):
@@ -156,7 +162,7 @@ def ensemble_table(groups, final=None):
     that stopped before a point (or its band) are left out of its means (``n`` says how many are
     in). ``final`` (m): default :func:`final_displacement` of these runs. Returns ``(final,
     {fraction: {pair: (change of the mean point load, change of the mean band load)}})``."""
-    hist = {k: [gw.read_history(DATA / f) for f in files if (DATA / f).exists()] for k, files in groups.items()}
+    hist = {k: [gw.read_history(DATA / f) for f in files] for k, files in groups.items()}
     if final is None:
         final = final_displacement(h for hs in hist.values() for h in hs)
     print(f"final displacement: {final * 1e3:.1f} mm")
@@ -173,8 +179,7 @@ def ensemble_table(groups, final=None):
                 continue
             loads = [window_mean(h, x, "plate_force") for h in ok]
             work = [float(np.interp(x, h["plate_displacement"], h["work_plate"])) for h in ok]
-            inband = [h for h in ok if h["plate_displacement"][-1] >= hi]
-            bands = [band_mean(h, lo, hi) for h in inband]
+            bands = band_means(ok, lo, hi)
             m_band = float(np.mean(bands)) if bands else None
             means[k] = (float(np.mean(loads)), float(np.mean(work)), m_band)
             samples[k] = (loads, bands)
@@ -209,7 +214,7 @@ def window_table(groups, final, halves=(0.1, 0.075, 0.05, 0.025)):
         cells = []
         for frac in FRACTIONS[:3]:
             lo, hi = (frac - half) * final, (frac + half) * final
-            a, b = ([band_mean(h, lo, hi) for h in hs if h["plate_displacement"][-1] >= hi] for hs in hist)
+            a, b = (band_means(hs, lo, hi) for hs in hist)
             cells.append(f"{frac:.0%}: {np.mean(b) / np.mean(a) - 1.0:+.1%}{_pm(a, b)}" if a and b else f"{frac:.0%}: not reached")
         print(f"  +-{half:.1%} of the final ({half * final * 1e3:.1f} mm): " + "; ".join(cells))
 
