@@ -145,8 +145,8 @@ def plate_load(sim) -> float:
 def auto_warmup(cfg, sim) -> int:
     """Warm-up steps for the plate's load to reach the base: the time a compression wave
     (speed ``sqrt(E / (rho mass_scaling))``) takes to cross the bed height 1.5 times, at least 50."""
-    m = cfg["material"]
-    speed = math.sqrt(m["young"] / (m["density"] * cfg["simulation"]["mass_scaling"]))
+    m = cfg.material
+    speed = math.sqrt(m.young / (m.density * cfg.simulation.mass_scaling))
     height = float(np.ptp(sim.model.host["points"][:, 2]))
     return max(50, math.ceil(1.5 * height / speed / sim.dt))
 
@@ -273,7 +273,7 @@ def resumed_simulation(run_dir, device):
     if not (run_dir / "config.toml").is_file() or not (run_dir / CHECKPOINT_NAME).is_file():
         raise UsageError(f"--resume: {run_dir} holds no config.toml and {CHECKPOINT_NAME} of a granwarp run")
     overrides = [f"simulation.device={device}"]
-    if load_config(run_dir / "config.toml")["plate"] is not None:
+    if load_config(run_dir / "config.toml").plate is not None:
         overrides += ["plate.stop_force=1.0e30", "plate.stop_displacement=1.0e3"]
     return resume_simulation(run_dir, overrides, quiet=True)
 
@@ -298,8 +298,8 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         grains = sim.model.grain_count
         diameters = config_mod.grain_diameters(cfg)
         diameter = diameters[0] if len(diameters) == 1 else diameters
-        mesh_size, seed = cfg["grains"]["mesh_size"], cfg["simulation"]["seed"]
-        plate_velocity = cfg["plate"]["velocity"] if cfg["plate"] is not None else None
+        mesh_size, seed = cfg.grains.mesh_size, cfg.simulation.seed
+        plate_velocity = cfg.plate.velocity if cfg.plate is not None else None
     setup_s = time.perf_counter() - t0
     model = sim.model
     start_step = sim.step_count

@@ -9,87 +9,9 @@ import warp as wp
 
 from . import geometry
 from .errors import ConfigError, GranwarpError
+from .material import Material
 from .mesh import matrix_to_quat
 from .model import Model
-
-
-@dataclass
-class Material:
-    """Bonded-block material (SI). Defaults are a plain concrete.
-
-    - ``density`` kg/m^3, ``young`` Pa and ``poisson`` of the beams, ``tensile_strength`` and
-      ``shear_strength`` Pa of the beams, ``friction`` (block-block Coulomb coefficient),
-      ``restitution`` in (0, 1] of the contacts.
-    - ``contact_stiffness`` kn in Pa/m (None: ``0.1 young / h`` with ``h`` the mean beam length: a
-      tenth of the stiffness of a layer of the material one block thick, which keeps overlaps below
-      0.1% of the block size in the seed's impacts while the time step stays set by the beams),
-      ``shear_stiffness_ratio`` ks/kn (None: 1 / (2 (1 + poisson))).
-    - ``beam_damping`` damping ratio of each beam's axial mode (stiffness-proportional damping).
-    - ``shear_coefficient`` Timoshenko kappa of the circular beam section.
-    - ``beam_young`` Pa, ``beam_poisson`` (sets ``G_beam = beam_young / (2 (1 + beam_poisson))``, a
-      lattice parameter that may exceed 0.5), ``beam_tensile_strength``, ``beam_shear_strength`` Pa:
-      the beams' own parameters from a calibration (``granwarp calibrate``, see
-      :mod:`granwarp.calibrate`); None: the beams use ``young``, ``poisson`` and the strengths
-      directly. The contact stiffness default stays ``0.1 young / h`` (the material's modulus).
-    """
-
-    density: float = 2400.0
-    young: float = 30.0e9
-    poisson: float = 0.2
-    tensile_strength: float = 3.0e6
-    shear_strength: float = 9.0e6
-    friction: float = 0.5
-    restitution: float = 0.5
-    contact_stiffness: float | None = None
-    shear_stiffness_ratio: float | None = None
-    beam_damping: float = 0.05
-    shear_coefficient: float = 0.9
-    unbreakable: bool = False
-    beam_young: float | None = None
-    beam_poisson: float | None = None
-    beam_tensile_strength: float | None = None
-    beam_shear_strength: float | None = None
-
-    def validate(self, prefix="material"):
-        """Raise ConfigError naming the first invalid field."""
-        positive = ("density", "young", "tensile_strength", "shear_strength", "shear_coefficient")
-        for name in positive:
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0.0:
-                raise ConfigError(f"{prefix}.{name} must be a positive number (got {value})")
-        if not (-1.0 < self.poisson < 0.5):
-            raise ConfigError(f"{prefix}.poisson must lie in (-1, 0.5) (got {self.poisson})")
-        if not (0.0 <= self.friction):
-            raise ConfigError(f"{prefix}.friction must be >= 0 (got {self.friction})")
-        if not (0.0 < self.restitution <= 1.0):
-            raise ConfigError(f"{prefix}.restitution must lie in (0, 1] (got {self.restitution})")
-        if self.contact_stiffness is not None and not self.contact_stiffness > 0.0:
-            raise ConfigError(f"{prefix}.contact_stiffness must be positive in Pa/m (got {self.contact_stiffness})")
-        if self.shear_stiffness_ratio is not None and not self.shear_stiffness_ratio >= 0.0:
-            raise ConfigError(f"{prefix}.shear_stiffness_ratio must be >= 0 (got {self.shear_stiffness_ratio})")
-        for name in ("beam_young", "beam_tensile_strength", "beam_shear_strength"):
-            value = getattr(self, name)
-            if value is not None and not (np.isfinite(value) and value > 0.0):
-                raise ConfigError(f"{prefix}.{name} must be a positive number (got {value})")
-        if self.beam_poisson is not None and not (np.isfinite(self.beam_poisson) and self.beam_poisson > -1.0):
-            raise ConfigError(f"{prefix}.beam_poisson must be > -1 (got {self.beam_poisson})")
-        if not (0.0 <= self.beam_damping < 1.0):
-            raise ConfigError(f"{prefix}.beam_damping must lie in [0, 1) (got {self.beam_damping})")
-
-    @property
-    def shear_modulus(self) -> float:
-        return self.young / (2.0 * (1.0 + self.poisson))
-
-    @property
-    def beam_modulus(self) -> float:
-        """Young's modulus of the beams (Pa): ``beam_young`` when calibrated, else ``young``."""
-        return self.young if self.beam_young is None else self.beam_young
-
-    @property
-    def beam_shear_modulus(self) -> float:
-        """Shear modulus of the beams (Pa) from :attr:`beam_modulus` and ``beam_poisson`` (else ``poisson``)."""
-        nu = self.poisson if self.beam_poisson is None else self.beam_poisson
-        return self.beam_modulus / (2.0 * (1.0 + nu))
 
 
 def restitution_damping_ratio(e: float) -> float:
@@ -260,16 +182,8 @@ class ModelBuilder:
         face_tets, face_vertices = geometry.interior_faces(tets)
         same = grain[face_tets[:, 0]] == grain[face_tets[:, 1]]
         face_tets, face_vertices = face_tets[same], face_vertices[same]
-        area = geometry.triangle_area(points[face_vertices[:, 0]], points[face_vertices[:, 1]], points[face_vertices[:, 2]])
+        area, length, frame = geometry.beam_geometry(points, centroid, face_tets, face_vertices)  # frame rows e1, e2, e3
         i, j = face_tets[:, 0], face_tets[:, 1]
-        chord = centroid[j] - centroid[i]
-        length = np.linalg.norm(chord, axis=1)
-        e1 = chord / length[:, None]
-        helper = np.where(np.abs(e1[:, [0]]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-        e2 = np.cross(e1, helper)
-        e2 /= np.linalg.norm(e2, axis=1)[:, None]
-        e3 = np.cross(e1, e2)
-        frame = np.stack([e1, e2, e3], axis=1)  # rows
         E, G, kappa = mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient
         I_sec = area**2 / (4.0 * np.pi)
         J_sec = 2.0 * I_sec

@@ -39,7 +39,7 @@ def add_calibrate_parser(subparsers):
 
 
 def cmd_calibrate(args) -> int:
-    from .config import dumps, load_config
+    from .config import MaterialConfig, dumps, load_config
     from .errors import ConfigError
 
     cfg = load_config(args.config, args.set)
@@ -54,7 +54,7 @@ def cmd_calibrate(args) -> int:
         raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
     if args.start is not None and not args.start > 0.0:
         raise ConfigError(f"--start must be a positive beam tensile strength in Pa (got {args.start})")
-    from .calibrate import calibrate_config
+    from .calibration.strength import calibrate_config
 
     def log(msg):
         if not args.quiet:
@@ -78,9 +78,9 @@ def cmd_calibrate(args) -> int:
         material.pop("beam_tensile_strength", None)
         material.pop("beam_shear_strength", None)
         material["calibrated"] = False  # the strengths are not calibrated: give the beams explicit values only
-    cfg["material"] = material
+    cfg.material = MaterialConfig(**material)
     out = Path(args.out) if args.out else Path(args.config).with_suffix(".calibrated.toml")
-    header = f"# calibrated by 'granwarp calibrate {args.config}' (see granwarp/calibrate.py)\n"
+    header = f"# calibrated by 'granwarp calibrate {args.config}' (see granwarp/calibration/)\n"
     out.write_text(header + dumps(cfg))
     print(f"wrote {out}")
     return 0

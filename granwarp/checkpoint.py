@@ -309,7 +309,7 @@ def _normalized(cfg_or_text) -> dict:
     from .config import dumps, validate
 
     text = cfg_or_text if isinstance(cfg_or_text, str) else dumps(cfg_or_text)
-    return validate(tomllib.loads(text))
+    return validate(tomllib.loads(text)).to_dict()
 
 
 def check_resume_config(saved_text: str, cfg: dict, path) -> None:

@@ -1,259 +1,194 @@
-"""TOML configuration: schema, defaults, validation with one-line errors, overrides, writing.
+"""TOML configuration: typed sections, defaults, validation with one-line errors, overrides, writing.
 
-Every value is checked before anything runs; a mistake raises :class:`ConfigError` whose message
-names the key (``section.key``) and says what is expected. Unknown sections and keys are refused with
-a did-you-mean suggestion.
+Every setting is declared once, below, as a dataclass field with its default, check, unit and
+meaning (:func:`granwarp.checks.setting`); ``docs/config.md`` is generated from these declarations
+(:func:`reference_markdown`). :func:`load_config` reads a file, applies ``--set`` overrides and
+returns a :class:`Config`; a mistake raises :class:`ConfigError` whose message names the key
+(``section.key``) and says what is expected. Unknown sections and keys are refused with a
+did-you-mean suggestion.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import math
 import os
 import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
+from .checks import (
+    REQUIRED,
+    boolean,
+    choice,
+    dt_value,
+    integer_ge,
+    non_negative,
+    number,
+    optional,
+    positive,
+    positive_or_list,
+    restitution,
+    setting,
+    string,
+    unit_interval,
+    vec3,
+    vec3_list,
+    vec3_or_list,
+)
 from .errors import ConfigError
+from .material import Material
+from .packing import BOX_WALL_NAMES
 
-_REQUIRED = object()
+@dataclass(kw_only=True)
+class SimulationConfig:
+    """Time stepping, device and global fields."""
 
-
-def _num(v, key):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{key} must be a number (got {v!r})")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ConfigError(f"{key} must be finite (got {v})")
-    return v
-
-
-def positive(v, key):
-    v = _num(v, key)
-    if v <= 0.0:
-        raise ConfigError(f"{key} must be positive (got {v:g})")
-    return v
-
-
-def non_negative(v, key):
-    v = _num(v, key)
-    if v < 0.0:
-        raise ConfigError(f"{key} must be >= 0 (got {v:g})")
-    return v
+    device: str = setting("cpu", string, "", 'Warp device: "cpu", "cuda" or "cuda:N"')
+    dt: float | str = setting("auto", dt_value, "s", 'time step; "auto": dt_safety times the critical step')
+    dt_safety: float = setting(0.3, positive, "", "fraction of the critical time step used when dt is \"auto\" (below 1)")
+    duration: float = setting(REQUIRED, positive, "s", "simulated time to run")
+    gravity: list = setting([0.0, 0.0, -9.81], vec3, "m/s^2", "gravitational acceleration [x, y, z]")
+    seed: int = setting(0, integer_ge(0), "", "random seed of orientations and packing")
+    output_interval: float | None = setting(None, optional(positive), "s", "simulated time between history rows; unset: duration / 100")
+    damping: float = setting(0.0, unit_interval, "", "Cundall local damping coefficient alpha")
+    mass_scaling: float = setting(1.0, positive, "", "density scaling factor S (raises the stable step by sqrt(S))")
+    block_contact: bool = setting(True, boolean, "", "block-block contact (false: blocks touch walls only)")
+    cuda_graph: bool = setting(True, boolean, "", "capture the step as a CUDA graph on GPUs")
 
 
-def number(v, key):
-    return _num(v, key)
+@dataclass(kw_only=True)
+class MaterialConfig(Material):
+    """The material (granwarp.material.Material) and whether its beam parameters come from a calibration."""
+
+    calibrated: bool = setting(
+        False, boolean, "",
+        "true: beam parameters left unset come from the calibration cache or granwarp/calibrations.json",
+    )
 
 
-def unit_interval(v, key):
-    v = _num(v, key)
-    if not 0.0 <= v <= 1.0:
-        raise ConfigError(f"{key} must lie in [0, 1] (got {v:g})")
-    return v
+@dataclass(kw_only=True)
+class GrainsConfig:
+    """The template grain and where the grains are."""
+
+    shape: str = setting("sphere", choice("sphere", "file"), "", "grain shape: a meshed sphere, or a tet mesh file")
+    diameter: float = setting(0.04, positive, "m", "sphere diameter")
+    mesh_size: float = setting(0.005, positive, "m", "target tetrahedron edge length of the gmsh mesh")
+    mesh_file: str | None = setting(None, optional(string), "", "tet mesh file (any meshio format) for shape = \"file\"; relative to the config")
+    centers: list | None = setting(None, optional(vec3_list), "m", "grain centres [[x, y, z], ...]; or give a [packing]")
+    velocity: list = setting([0.0, 0.0, 0.0], vec3_or_list, "m/s", "initial velocity, one [x, y, z] or one per grain")
+    angular_velocity: list = setting([0.0, 0.0, 0.0], vec3_or_list, "rad/s", "initial angular velocity, one or one per grain")
+    orientation: str = setting("random", choice("random", "identity"), "", "grain orientations: random (from simulation.seed) or identity")
+    settle: bool = setting(False, boolean, "", "lower the meshed grains onto each other and the floor before the run")
 
 
-def restitution(v, key):
-    v = _num(v, key)
-    if not 0.0 < v <= 1.0:
-        raise ConfigError(f"{key} must lie in (0, 1] (got {v:g})")
-    return v
+@dataclass(kw_only=True)
+class OutputConfig:
+    """Frames and checkpoints."""
+
+    frames: int = setting(10, integer_ge(0), "", "about how many VTU frames to write (0: none)")
+    beams_in_frames: bool = setting(True, boolean, "", "write the intact beams as line cells into the frames")
+    checkpoint_interval: float | None = setting(None, optional(positive), "s", "simulated time between checkpoints; unset: only at the end")
 
 
-def poisson(v, key):
-    v = _num(v, key)
-    if not -1.0 < v < 0.5:
-        raise ConfigError(f"{key} must lie in (-1, 0.5) (got {v:g})")
-    return v
+@dataclass(kw_only=True)
+class ContainerConfig:
+    """A box open at the top (a base and four side walls)."""
+
+    kind: str = setting("box", choice("box"), "", "container shape")
+    lower: list = setting(REQUIRED, vec3, "m", "lower inner corner [x, y, z]")
+    upper: list = setting(REQUIRED, vec3, "m", "upper inner corner [x, y, z]")
+    friction: float = setting(0.5, non_negative, "", "Coulomb friction coefficient of the walls")
+    stiffness: float | None = setting(None, optional(positive), "Pa/m", "wall contact stiffness; unset: the rigid-wall default")
 
 
-def beam_poisson(v, key):
-    v = _num(v, key)
-    if not v > -1.0:
-        raise ConfigError(f"{key} must be > -1 (got {v:g})")
-    return v
+@dataclass(kw_only=True)
+class PlateConfig:
+    """A pressure plate moving against the bed."""
+
+    axis: str = setting("z", choice("x", "y", "z"), "", "axis the plate moves along (towards -axis)")
+    position: float | str = setting("auto", optional(number), "m", 'start position along the axis; "auto": on the highest block')
+    velocity: float = setting(REQUIRED, positive, "m/s", "plate speed")
+    ramp_time: float = setting(0.0, non_negative, "s", "the speed rises linearly from zero over this time")
+    stop_force: float | None = setting(None, optional(positive), "N", "stop the run at the first step whose plate load reaches it")
+    stop_displacement: float | None = setting(None, optional(positive), "m", "stop the run after this plate travel (the ramp included)")
+    friction: float = setting(0.5, non_negative, "", "Coulomb friction coefficient of the plate")
+    stiffness: float | None = setting(None, optional(positive), "Pa/m", "plate contact stiffness; unset: the rigid-wall default")
+    area: float | None = setting(None, optional(positive), "m^2", "plate area for the stress and inertial number; unset: the container's section")
 
 
-def boolean(v, key):
-    if not isinstance(v, bool):
-        raise ConfigError(f"{key} must be true or false (got {v!r})")
-    return v
+@dataclass(kw_only=True)
+class PackingConfig:
+    """Rigid spheres deposited into the container until they rest."""
+
+    kind: str = setting("deposit", choice("deposit"), "", "packing method")
+    count: int = setting(REQUIRED, integer_ge(1), "", "number of grains")
+    diameters: float | list | None = setting(None, optional(positive_or_list), "m", "one diameter or a list; unset: grains.diameter")
+    friction: float = setting(0.3, non_negative, "", "friction coefficient of the deposit's spheres")
+    restitution: float = setting(0.3, restitution, "", "restitution of the deposit's spheres")
+    settle_energy: float = setting(1.0e-4, positive, "", "kinetic energy per potential energy scale below which the deposit is at rest")
+    max_time: float = setting(5.0, positive, "s", "longest simulated deposit time")
 
 
-def integer_ge(low):
-    def check(v, key):
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"{key} must be an integer (got {v!r})")
-        if v < low:
-            raise ConfigError(f"{key} must be >= {low} (got {v})")
-        return v
+@dataclass(kw_only=True)
+class WallConfig:
+    """An infinite plane; blocks stay on the side its normal points to."""
 
-    return check
-
-
-def string(v, key):
-    if not isinstance(v, str):
-        raise ConfigError(f"{key} must be a string (got {v!r})")
-    return v
+    point: list = setting(REQUIRED, vec3, "m", "a point of the plane")
+    normal: list = setting(REQUIRED, vec3, "", "normal pointing into the free side (need not be unit)")
+    friction: float = setting(0.5, non_negative, "", "Coulomb friction coefficient")
+    stiffness: float | None = setting(None, optional(positive), "Pa/m", "contact stiffness; unset: the rigid-wall default")
+    name: str | None = setting(None, optional(string), "", "name (measuring points refer to it); unset: walls[k]")
 
 
-def choice(*options):
-    def check(v, key):
-        if v not in options:
-            hint = difflib.get_close_matches(str(v), options, n=1)
-            extra = f"; did you mean '{hint[0]}'?" if hint else ""
-            raise ConfigError(f"{key} must be one of {', '.join(map(repr, options))} (got {v!r}){extra}")
-        return v
+@dataclass(kw_only=True)
+class MeasuringPointConfig:
+    """The wall-normal load inside a circle of a wall."""
 
-    return check
-
-
-def vec3(v, key):
-    if not isinstance(v, (list, tuple)) or len(v) != 3:
-        raise ConfigError(f"{key} must be a list of 3 numbers [x, y, z] (got {v!r})")
-    return [_num(x, f"{key}[{k}]") for k, x in enumerate(v)]
+    name: str = setting(REQUIRED, string, "", "column name (force_NAME in history.csv)")
+    center: list = setting(REQUIRED, vec3, "m", "centre of the circle")
+    radius: float = setting(REQUIRED, positive, "m", "radius of the circle")
+    wall: str = setting("base", string, "", "name of the wall it measures")
 
 
-def vec3_or_list(v, key):
-    """One [x, y, z] or a list of them."""
-    if isinstance(v, (list, tuple)) and v and all(isinstance(x, (list, tuple)) for x in v):
-        return [vec3(x, f"{key}[{k}]") for k, x in enumerate(v)]
-    return vec3(v, key)
+@dataclass(kw_only=True)
+class Config:
+    """A resolved configuration: every section validated, defaults filled in (SI units)."""
+
+    simulation: SimulationConfig
+    material: MaterialConfig
+    grains: GrainsConfig
+    output: OutputConfig
+    container: ContainerConfig | None = None
+    plate: PlateConfig | None = None
+    packing: PackingConfig | None = None
+    walls: list[WallConfig] = field(default_factory=list)
+    measuring_points: list[MeasuringPointConfig] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """Plain nested dicts and lists (for TOML and JSON)."""
+        return dataclasses.asdict(self)
+
+    def copy(self) -> "Config":
+        return copy.deepcopy(self)
 
 
-def vec3_list(v, key):
-    if not isinstance(v, (list, tuple)) or not v:
-        raise ConfigError(f"{key} must be a non-empty list of [x, y, z] (got {v!r})")
-    if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v) and len(v) == 3:
-        return [vec3(v, key)]
-    return [vec3(x, f"{key}[{k}]") for k, x in enumerate(v)]
-
-
-def dt_value(v, key):
-    if v == "auto":
-        return v
-    if isinstance(v, str):
-        raise ConfigError(f"{key} must be \"auto\" or a positive number of seconds (got {v!r})")
-    return positive(v, key)
-
-
-def optional(check):
-    def inner(v, key):
-        if v is None or v == "auto":
-            return None if v is None else "auto"
-        return check(v, key)
-
-    return inner
-
-
-def positive_or_list(v, key):
-    if isinstance(v, (list, tuple)):
-        if not v:
-            raise ConfigError(f"{key} must not be empty")
-        return [positive(x, f"{key}[{k}]") for k, x in enumerate(v)]
-    return positive(v, key)
-
-
-#: section -> key -> (validator, default); _REQUIRED marks keys without default
-SCHEMA = {
-    "simulation": {
-        "device": (string, "cpu"),
-        "dt": (dt_value, "auto"),
-        "dt_safety": (positive, 0.3),
-        "duration": (positive, _REQUIRED),
-        "gravity": (vec3, [0.0, 0.0, -9.81]),
-        "seed": (integer_ge(0), 0),
-        "output_interval": (optional(positive), None),
-        "damping": (unit_interval, 0.0),
-        "mass_scaling": (positive, 1.0),
-        "block_contact": (boolean, True),
-        "cuda_graph": (boolean, True),
-    },
-    "material": {
-        "density": (positive, 2400.0),
-        "young": (positive, 30.0e9),
-        "poisson": (poisson, 0.2),
-        "tensile_strength": (positive, 3.0e6),
-        "shear_strength": (positive, 9.0e6),
-        "friction": (non_negative, 0.5),
-        "restitution": (restitution, 0.5),
-        "contact_stiffness": (optional(positive), None),
-        "shear_stiffness_ratio": (optional(non_negative), None),
-        "beam_damping": (unit_interval, 0.05),
-        "unbreakable": (boolean, False),
-        # beam parameters from a calibration (granwarp calibrate); None: the beams use young, poisson, strengths
-        "calibrated": (boolean, False),
-        "beam_young": (optional(positive), None),
-        "beam_poisson": (optional(beam_poisson), None),
-        "beam_tensile_strength": (optional(positive), None),
-        "beam_shear_strength": (optional(positive), None),
-    },
-    "grains": {
-        "shape": (choice("sphere", "file"), "sphere"),
-        "diameter": (positive, 0.04),
-        "mesh_size": (positive, 0.005),
-        "mesh_file": (optional(string), None),
-        "centers": (optional(vec3_list), None),
-        "velocity": (vec3_or_list, [0.0, 0.0, 0.0]),
-        "angular_velocity": (vec3_or_list, [0.0, 0.0, 0.0]),
-        "orientation": (choice("random", "identity"), "random"),
-        "settle": (boolean, False),
-    },
-    "output": {
-        "frames": (integer_ge(0), 10),
-        "beams_in_frames": (boolean, True),
-        # s of simulated time between checkpoints (DIR/checkpoint.npz); unset: only at the end
-        "checkpoint_interval": (positive, None),
-    },
-    # optional sections (None when absent)
-    "container": {
-        "kind": (choice("box"), "box"),
-        "lower": (vec3, _REQUIRED),
-        "upper": (vec3, _REQUIRED),
-        "friction": (non_negative, 0.5),
-        "stiffness": (optional(positive), None),
-    },
-    "plate": {
-        "axis": (choice("x", "y", "z"), "z"),
-        "position": (optional(number), "auto"),
-        "velocity": (positive, _REQUIRED),
-        "ramp_time": (non_negative, 0.0),
-        "stop_force": (optional(positive), None),
-        "stop_displacement": (optional(positive), None),
-        "friction": (non_negative, 0.5),
-        "stiffness": (optional(positive), None),
-        "area": (optional(positive), None),
-    },
-    "packing": {
-        "kind": (choice("deposit"), "deposit"),
-        "count": (integer_ge(1), _REQUIRED),
-        "diameters": (optional(positive_or_list), None),
-        "friction": (non_negative, 0.3),
-        "restitution": (restitution, 0.3),
-        "settle_energy": (positive, 1.0e-4),
-        "max_time": (positive, 5.0),
-    },
+#: section name -> dataclass, in the order they are written
+SECTIONS = {
+    "simulation": SimulationConfig,
+    "material": MaterialConfig,
+    "grains": GrainsConfig,
+    "output": OutputConfig,
+    "container": ContainerConfig,
+    "plate": PlateConfig,
+    "packing": PackingConfig,
 }
-
-#: sections that may be left out entirely (resolved to None)
+#: sections that may be left out entirely (None when absent)
 OPTIONAL_SECTIONS = ("container", "plate", "packing")
-
-#: arrays of tables: name -> key -> (validator, default)
-TABLE_ARRAYS = {
-    "walls": {
-        "point": (vec3, _REQUIRED),
-        "normal": (vec3, _REQUIRED),
-        "friction": (non_negative, 0.5),
-        "stiffness": (optional(positive), None),
-        "name": (optional(string), None),
-    },
-    "measuring_points": {
-        "name": (string, _REQUIRED),
-        "center": (vec3, _REQUIRED),
-        "radius": (positive, _REQUIRED),
-        "wall": (string, "base"),
-    },
-}
+#: arrays of tables: name -> dataclass of one entry
+TABLE_ARRAYS = {"walls": WallConfig, "measuring_points": MeasuringPointConfig}
 
 
 def _unknown(key, options, where):
@@ -262,132 +197,136 @@ def _unknown(key, options, where):
     return ConfigError(f"unknown key '{where}{key}'{extra}")
 
 
-def _validate_table(table, schema, where):
+def _required(cls) -> bool:
+    return any(f.default is REQUIRED and f.default_factory is REQUIRED for f in dataclasses.fields(cls))
+
+
+def _validate_table(table, cls, where):
     if not isinstance(table, dict):
         raise ConfigError(f"{where.rstrip('.')} must be a table")
-    out = {}
+    known = {f.name: f for f in dataclasses.fields(cls)}
     for key in table:
-        if key not in schema:
-            raise _unknown(key, schema, where)
-    for key, (check, default) in schema.items():
+        if key not in known:
+            raise _unknown(key, known, where)
+    values = {}
+    for key, f in known.items():
         name = f"{where}{key}"
         if key in table:
-            out[key] = check(table[key], name)
-        elif default is _REQUIRED:
+            values[key] = f.metadata["check"](table[key], name)
+        elif f.default is REQUIRED and f.default_factory is REQUIRED:
             raise ConfigError(f"missing key '{name}': add it to the [{where.rstrip('.')}] section")
-        else:
-            out[key] = copy.deepcopy(default)
-    return out
+    return cls(**values)
 
 
-def validate(raw: dict) -> dict:
-    """Return the resolved configuration (defaults filled in) or raise ConfigError."""
+def validate(raw: dict) -> Config:
+    """Return the resolved :class:`Config` (defaults filled in) of a raw TOML table, or raise ConfigError."""
     if not isinstance(raw, dict):
         raise ConfigError("the configuration must be a TOML table")
-    known = set(SCHEMA) | set(TABLE_ARRAYS)
+    known = set(SECTIONS) | set(TABLE_ARRAYS)
     for section in raw:
         if section not in known:
             hint = difflib.get_close_matches(section, sorted(known), n=1)
             extra = f"; did you mean '{hint[0]}'?" if hint else ""
             raise ConfigError(f"unknown section '[{section}]'{extra}")
-    cfg = {}
-    for section, schema in SCHEMA.items():
+    parts = {}
+    for section, cls in SECTIONS.items():
         if section in OPTIONAL_SECTIONS and raw.get(section) is None:
-            cfg[section] = None
+            parts[section] = None
             continue
-        if section not in raw and any(d is _REQUIRED for _, d in schema.values()):
+        if section not in raw and _required(cls):
             raise ConfigError(f"missing section [{section}]")
-        cfg[section] = _validate_table(raw.get(section, {}), schema, f"{section}.")
-    for name, schema in TABLE_ARRAYS.items():
+        parts[section] = _validate_table(raw.get(section, {}), cls, f"{section}.")
+    for name, cls in TABLE_ARRAYS.items():
         items = raw.get(name, [])
         if not isinstance(items, list):
             raise ConfigError(f"{name} must be an array of tables ([[{name}]])")
-        cfg[name] = [_validate_table(t, schema, f"{name}[{k}].") for k, t in enumerate(items)]
+        parts[name] = [_validate_table(t, cls, f"{name}[{k}].") for k, t in enumerate(items)]
+    cfg = Config(**parts)
     _cross_check(cfg)
     return cfg
 
 
-def grain_diameters(cfg) -> list:
+def grain_diameters(cfg: Config) -> list:
     """The distinct grain diameters of a resolved configuration (m)."""
-    pk = cfg.get("packing")
-    if pk is not None and pk["diameters"] is not None:
-        d = pk["diameters"]
+    pk = cfg.packing
+    if pk is not None and pk.diameters is not None:
+        d = pk.diameters
         return sorted(set(d if isinstance(d, list) else [d]))
-    return [cfg["grains"]["diameter"]]
+    return [cfg.grains.diameter]
 
 
-def _cross_check(cfg):
-    g = cfg["grains"]
-    pk = cfg["packing"]
-    box = cfg["container"]
+def _cross_check(cfg: Config):
+    g = cfg.grains
+    pk = cfg.packing
+    box = cfg.container
     for d in grain_diameters(cfg):
-        if g["mesh_size"] >= d:
-            where = "packing.diameters" if pk is not None and pk["diameters"] is not None else "grains.diameter"
-            raise ConfigError(f"grains.mesh_size ({g['mesh_size']:g} m) must be smaller than {where} ({d:g} m)")
-    if g["shape"] == "file" and not g["mesh_file"]:
+        if g.mesh_size >= d:
+            where = "packing.diameters" if pk is not None and pk.diameters is not None else "grains.diameter"
+            raise ConfigError(f"grains.mesh_size ({g.mesh_size:g} m) must be smaller than {where} ({d:g} m)")
+    if g.shape == "file" and not g.mesh_file:
         raise ConfigError("grains.mesh_file is required when grains.shape = \"file\"")
     if box is not None:
-        lo, hi = box["lower"], box["upper"]
+        lo, hi = box.lower, box.upper
         for k, axis in enumerate("xyz"):
             if not hi[k] > lo[k]:
                 raise ConfigError(f"container.upper[{k}] ({hi[k]:g}) must exceed container.lower[{k}] ({lo[k]:g}) along {axis}")
     if pk is not None:
-        if g["centers"] is not None:
+        if g.centers is not None:
             raise ConfigError("give either grains.centers or a [packing] section, not both")
         if box is None:
             raise ConfigError("[packing] needs a [container] to deposit the grains into")
-        if g["shape"] != "sphere":
+        if g.shape != "sphere":
             raise ConfigError('[packing] deposits spheres: set grains.shape = "sphere"')
         d_max = max(grain_diameters(cfg))
         for k, axis in enumerate("xyz"):
-            if k != 2 and box["upper"][k] - box["lower"][k] < d_max:
+            if k != 2 and box.upper[k] - box.lower[k] < d_max:
                 raise ConfigError(f"container is narrower along {axis} than the largest grain ({d_max:g} m)")
-    elif g["centers"] is None:
+    elif g.centers is None:
         raise ConfigError("missing key 'grains.centers': add the grain centers, or a [packing] section to deposit them")
-    if g["settle"] and box is None and not any(w["normal"][2] > 0 and abs(w["normal"][0]) + abs(w["normal"][1]) == 0 for w in cfg["walls"]):
+    if g.settle and box is None and not any(w.normal[2] > 0 and abs(w.normal[0]) + abs(w.normal[1]) == 0 for w in cfg.walls):
         raise ConfigError("grains.settle lowers the grains onto a floor: add a [container] or a [[walls]] entry with normal [0, 0, 1]")
-    pl = cfg["plate"]
-    if pl is not None and box is not None and pl["axis"] != "z":
+    pl = cfg.plate
+    if pl is not None and box is not None and pl.axis != "z":
         raise ConfigError('plate.axis must be "z" with a [container] (the box is open at the top); use [[walls]] for other rigs')
-    from .packing import BOX_WALL_NAMES
-
     reserved = set(BOX_WALL_NAMES if box is not None else ()) | ({"plate"} if pl is not None else set())
-    for k, w in enumerate(cfg["walls"]):
-        if w["name"] in reserved:
-            raise ConfigError(f"walls[{k}].name '{w['name']}' is taken by the container or the plate; choose another name")
-    if pk is not None and isinstance(pk["diameters"], list) and len(pk["diameters"]) > pk["count"]:
+    for k, w in enumerate(cfg.walls):
+        if w.name in reserved:
+            raise ConfigError(f"walls[{k}].name '{w.name}' is taken by the container or the plate; choose another name")
+    if pk is not None and isinstance(pk.diameters, list) and len(pk.diameters) > pk.count:
         raise ConfigError(
-            f"packing.diameters has {len(pk['diameters'])} values for packing.count = {pk['count']} grains: "
+            f"packing.diameters has {len(pk.diameters)} values for packing.count = {pk.count} grains: "
             "give at most one per grain"
         )
     if pl is not None:
-        if box is not None and pl["position"] != "auto":
-            k = "xyz".index(pl["axis"])
-            if not box["lower"][k] < pl["position"]:
-                raise ConfigError(f"plate.position ({pl['position']:g} m) must lie above container.lower[{k}]")
-    wall_names = {w["name"] for w in cfg["walls"] if w["name"]} | ({"base"} if box is not None else set())
+        if box is not None and pl.position != "auto":
+            k = "xyz".index(pl.axis)
+            if not box.lower[k] < pl.position:
+                raise ConfigError(f"plate.position ({pl.position:g} m) must lie above container.lower[{k}]")
+    wall_names = {w.name for w in cfg.walls if w.name} | ({"base"} if box is not None else set())
     seen = set()
-    for k, mp in enumerate(cfg["measuring_points"]):
-        if mp["name"] in seen:
-            raise ConfigError(f"measuring_points[{k}].name '{mp['name']}' is used twice")
-        seen.add(mp["name"])
-        if mp["wall"] not in wall_names:
+    for k, mp in enumerate(cfg.measuring_points):
+        if mp.name in seen:
+            raise ConfigError(f"measuring_points[{k}].name '{mp.name}' is used twice")
+        seen.add(mp.name)
+        if mp.wall not in wall_names:
             known = ", ".join(sorted(wall_names)) or "none: add a [container] or name a [[walls]] entry"
-            raise ConfigError(f"measuring_points[{k}].wall '{mp['wall']}' is not a wall of this scene (walls: {known})")
-    n = pk["count"] if pk is not None else len(g["centers"])
+            raise ConfigError(f"measuring_points[{k}].wall '{mp.wall}' is not a wall of this scene (walls: {known})")
+    n = pk.count if pk is not None else len(g.centers)
     for key in ("velocity", "angular_velocity"):
-        v = g[key]
+        v = getattr(g, key)
         if v and isinstance(v[0], list) and len(v) != n:
             raise ConfigError(f"grains.{key} has {len(v)} entries but the scene has {n} grains: give one [x, y, z] or one per grain")
-    for k, w in enumerate(cfg["walls"]):
-        if math.hypot(*w["normal"]) == 0.0:
+    for k, w in enumerate(cfg.walls):
+        if math.hypot(*w.normal) == 0.0:
             raise ConfigError(f"walls[{k}].normal must be a non-zero vector")
-    sim = cfg["simulation"]
-    if sim["output_interval"] is not None and sim["output_interval"] > sim["duration"]:
+    sim = cfg.simulation
+    if sim.dt == "auto" and sim.dt_safety >= 1.0:
+        raise ConfigError(f"simulation.dt_safety must be below 1 (got {sim.dt_safety:g})")
+    if sim.output_interval is not None and sim.output_interval > sim.duration:
         raise ConfigError(
-            f"simulation.output_interval ({sim['output_interval']:g} s) exceeds simulation.duration ({sim['duration']:g} s)"
+            f"simulation.output_interval ({sim.output_interval:g} s) exceeds simulation.duration ({sim.duration:g} s)"
         )
-    dev = sim["device"]
+    dev = sim.device
     if not (dev == "cpu" or dev == "cuda" or (dev.startswith("cuda:") and dev[5:].isdigit())):
         raise ConfigError(f"simulation.device must be 'cpu', 'cuda' or 'cuda:N' (got {dev!r})")
 
@@ -422,8 +361,9 @@ def apply_overrides(raw: dict, overrides) -> dict:
     return raw
 
 
-def load_config(path, overrides=None) -> dict:
-    """Read a TOML file, apply ``--set`` style overrides, validate; return the resolved dict."""
+def load_config(path, overrides=None) -> Config:
+    """Read a TOML file, apply ``--set`` style overrides (``section.key=value``), validate; return the
+    resolved :class:`Config`."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -436,9 +376,9 @@ def load_config(path, overrides=None) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     cfg = validate(apply_overrides(raw, overrides))
-    g = cfg["grains"]
-    if g["mesh_file"] and not os.path.isabs(g["mesh_file"]):
-        g["mesh_file"] = str((path.parent / g["mesh_file"]).resolve())
+    g = cfg.grains
+    if g.mesh_file and not os.path.isabs(g.mesh_file):
+        g.mesh_file = str((path.parent / g.mesh_file).resolve())
     return cfg
 
 
@@ -459,18 +399,57 @@ def _toml_value(v):
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
-def dumps(cfg: dict) -> str:
+def dumps(cfg: Config) -> str:
     """Serialize a resolved configuration to TOML (keys whose value is None are left out)."""
+    data = cfg.to_dict() if isinstance(cfg, Config) else cfg
     lines = []
-    for section, table in cfg.items():
+    for section, table in data.items():
         if isinstance(table, dict):
             lines.append(f"[{section}]")
             lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
             lines.append("")
-    for section, items in cfg.items():
+    for section, items in data.items():
         if isinstance(items, list):
             for t in items:
                 lines.append(f"[[{section}]]")
                 lines += [f"{k} = {_toml_value(v)}" for k, v in t.items() if v is not None]
                 lines.append("")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- reference
+def _default_text(f) -> str:
+    if f.default is REQUIRED and f.default_factory is REQUIRED:
+        return "required"
+    value = f.default_factory() if f.default is REQUIRED else f.default
+    if value is None:
+        return "unset"
+    return f"`{_toml_value(value)}`"
+
+
+def reference_markdown() -> str:
+    """The configuration reference (``docs/config.md``): every section and key with unit, default and meaning."""
+    out = [
+        "# Configuration reference",
+        "",
+        "Generated from the declarations in `granwarp/config.py` and `granwarp/material.py`",
+        "(`python -m granwarp.config > docs/config.md`); a test keeps it current. Units are SI;",
+        "\"unset\" means the key may be left out (its meaning is given). `--set section.key=value`",
+        "overrides any key of a table section from the command line.",
+        "",
+    ]
+    tables = dict(SECTIONS, **TABLE_ARRAYS)
+    for name, cls in tables.items():
+        head = f"[[{name}]]" if name in TABLE_ARRAYS else f"[{name}]"
+        note = " (optional section)" if name in OPTIONAL_SECTIONS else (" (array of tables)" if name in TABLE_ARRAYS else "")
+        out += [f"## `{head}`{note}", "", (cls.__doc__ or "").strip().split("\n")[0], ""]
+        out += ["| key | unit | default | meaning |", "|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            unit = f.metadata.get("unit") or "-"
+            out.append(f"| `{f.name}` | {unit} | {_default_text(f)} | {f.metadata.get('doc', '')} |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(reference_markdown(), end="")

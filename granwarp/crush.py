@@ -29,30 +29,30 @@ class PlateRig:
     def __init__(self, cfg: dict, model, diameters):
         self.model = model
         self.cfg = cfg
-        plate = cfg["plate"]
+        plate = cfg.plate
         self.active = model.plate_wall >= 0
         h = model.host
         self.mp_names = list(model.measure_names)
         self.warned = False
         if not self.active:
             return
-        axis = "xyz".index(plate["axis"])
+        axis = "xyz".index(plate.axis)
         self.axis = axis
         self.up = np.zeros(3)
         self.up[axis] = 1.0
-        self.speed = float(plate["velocity"])
+        self.speed = float(plate.velocity)
         #: s: the plate's speed rises linearly from 0 to ``speed`` over this time (0: full speed at once)
         self.ramp_time = float(plate.get("ramp_time", 0.0) or 0.0)
         #: m/s: the speed the plate has now (below ``speed`` during the ramp; set by the Simulation)
         self.current_speed = self.speed
         self.start = float(h["wall_point"][model.plate_wall][axis])
-        box = cfg["container"]
+        box = cfg.container
         rest = h["points"]
         others = [k for k in range(3) if k != axis]
-        if plate["area"] is not None:
-            self.area = float(plate["area"])
+        if plate.area is not None:
+            self.area = float(plate.area)
         elif box is not None:
-            self.area = float(np.prod([box["upper"][k] - box["lower"][k] for k in others]))
+            self.area = float(np.prod([box.upper[k] - box.lower[k] for k in others]))
         else:
             self.area = float(np.prod([np.ptp(rest[:, k]) for k in others]))
         if model.base_wall >= 0:
@@ -60,7 +60,7 @@ class PlateRig:
         else:
             self.bottom = float(rest[:, axis].min())
         self.diameter = float(np.mean(diameters))
-        self.density = float(cfg["material"]["density"]) * float(model.mass_scaling)
+        self.density = float(cfg.material.density) * float(model.mass_scaling)
         self.weight = float(-np.dot(h["gravity"], self.up) * h["block_mass"].sum())
         self.side_walls = [k for k in range(model.wall_count) if k not in (model.plate_wall, model.base_wall)]
 

@@ -216,6 +216,25 @@ def triangle_area(p0, p1, p2) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=-1)
 
 
+def beam_geometry(points, centroid, face_tets, face_vertices):
+    """Section and rest frame of the beams glued across shared faces (float64).
+
+    ``points`` (P,3) m, ``centroid`` (N,3) m of the tets, ``face_tets`` (B,2) the tets (i, j) of each
+    shared face, ``face_vertices`` (B,3) its points. Returns ``area`` (B,) m^2 (the shared face),
+    ``length`` (B,) m (centroid i to centroid j) and ``frame`` (B,3,3), rows e1 (the axis, i to j),
+    e2, e3: e2 is perpendicular to e1 and to x (to y where e1 is near x). The one construction of the
+    beam frame, used by the builder and the calibration lattice alike."""
+    area = triangle_area(points[face_vertices[:, 0]], points[face_vertices[:, 1]], points[face_vertices[:, 2]])
+    chord = centroid[face_tets[:, 1]] - centroid[face_tets[:, 0]]
+    length = np.linalg.norm(chord, axis=1)
+    e1 = chord / length[:, None]
+    helper = np.where(np.abs(e1[:, [0]]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e2 = np.cross(e1, helper)
+    e2 /= np.linalg.norm(e2, axis=1)[:, None]
+    e3 = np.cross(e1, e2)
+    return area, length, np.stack([e1, e2, e3], axis=1)
+
+
 def vertex_sharing_pairs(tets, tet_grain) -> np.ndarray:
     """Pairs of tets of the same grain sharing at least one vertex.
 

@@ -304,7 +304,7 @@ def postprocess_run(sim, layers=3, apertures_mm=None, rule="intermediate"):
         verts,
         grain,
         h["grain_center"],
-        sim.cfg["material"]["density"],
+        sim.cfg.material.density,
         h["beam_blocks"],
         state.beam_intact.numpy(),
         sim.out_dir,

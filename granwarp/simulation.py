@@ -27,12 +27,19 @@ import warp as wp
 
 from . import __version__
 from . import config as config_mod
-from .builder import Material, ModelBuilder, initial_block_velocities
+from .builder import ModelBuilder, initial_block_velocities
+from .calibration.cache import resolve_material
 from .errors import ConfigError
 from .fpu import flush_subnormals
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
-from .output import HistoryWriter, write_frame, write_json, write_pvd
-from .output import atomic_write_text, have_matplotlib
+from .output import (
+    HistoryWriter,
+    atomic_write_text,
+    have_matplotlib,
+    write_frame,
+    write_json,
+    write_pvd,
+)
 from .progress import Progress
 from .solver import Solver
 
@@ -80,51 +87,31 @@ class RunResult:
     interrupted: bool = False
 
 
-def material_from_config(m: dict) -> Material:
-    return Material(
-        density=m["density"],
-        young=m["young"],
-        poisson=m["poisson"],
-        tensile_strength=m["tensile_strength"],
-        shear_strength=m["shear_strength"],
-        friction=m["friction"],
-        restitution=m["restitution"],
-        contact_stiffness=m["contact_stiffness"],
-        shear_stiffness_ratio=m["shear_stiffness_ratio"],
-        beam_damping=m["beam_damping"],
-        unbreakable=m["unbreakable"],
-        beam_young=m.get("beam_young"),
-        beam_poisson=m.get("beam_poisson"),
-        beam_tensile_strength=m.get("beam_tensile_strength"),
-        beam_shear_strength=m.get("beam_shear_strength"),
-    )
-
-
 def grain_layout(cfg: dict):
     """Centers (G, 3) m and diameters (G,) m of the grains: the explicit ``grains.centers``, or a
     deposit into the container when ``[packing]`` is given. Returns ``(centers, diameters, info)``
     with ``info`` the deposit's figures (None for explicit centers)."""
-    g, pk, sim = cfg["grains"], cfg["packing"], cfg["simulation"]
+    g, pk, sim = cfg.grains, cfg.packing, cfg.simulation
     if pk is None:
-        centers = np.asarray(g["centers"], dtype=np.float64)
-        return centers, np.full(len(centers), g["diameter"]), None
+        centers = np.asarray(g.centers, dtype=np.float64)
+        return centers, np.full(len(centers), g.diameter), None
     from .packing import assign_diameters, deposit_spheres
 
-    rng = np.random.default_rng([sim["seed"], 1])
-    diameters = assign_diameters(pk["diameters"] if pk["diameters"] is not None else g["diameter"], pk["count"], rng)
-    box = cfg["container"]
+    rng = np.random.default_rng([sim.seed, 1])
+    diameters = assign_diameters(pk.diameters if pk.diameters is not None else g.diameter, pk.count, rng)
+    box = cfg.container
     centers, info = deposit_spheres(
         diameters,
-        box["lower"],
-        box["upper"],
-        cfg["material"]["density"],
-        gravity=sim["gravity"],
-        seed=sim["seed"],
-        friction=pk["friction"],
-        restitution=pk["restitution"],
-        settle_energy=pk["settle_energy"],
-        max_time=pk["max_time"],
-        device=sim["device"],
+        box.lower,
+        box.upper,
+        cfg.material.density,
+        gravity=sim.gravity,
+        seed=sim.seed,
+        friction=pk.friction,
+        restitution=pk.restitution,
+        settle_energy=pk.settle_energy,
+        max_time=pk.max_time,
+        device=sim.device,
     )
     return centers, diameters, info
 
@@ -135,35 +122,35 @@ def build_grains(cfg: dict):
     Returns numpy ``points, tets, tet_grain``, the list of one grain id per distinct template (the
     grains whose beam spectrum stands for all, see :func:`granwarp.builder.critical_time_step`) and
     the layout dict (``centers``, ``diameters``, ``deposit``: the deposit's figures or None)."""
-    g = cfg["grains"]
+    g = cfg.grains
     centers, diameters, info = grain_layout(cfg)
     layout = {"centers": centers, "diameters": diameters, "deposit": info}
     count = len(centers)
-    rng = np.random.default_rng(cfg["simulation"]["seed"])
-    if g["orientation"] == "random":
+    rng = np.random.default_rng(cfg.simulation.seed)
+    if g.orientation == "random":
         quats = random_quaternions(count, rng)
     else:
         quats = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
-    if g["shape"] != "sphere":
-        points, tets, tet_grain = instance_grains(load_mesh(g["mesh_file"]), centers, np.ones(count), quats)
+    if g.shape != "sphere":
+        points, tets, tet_grain = instance_grains(load_mesh(g.mesh_file), centers, np.ones(count), quats)
         return points, tets, tet_grain, [0], layout
     parts, representatives, offset = [], [], 0
     for d in np.unique(diameters):
         ids = np.flatnonzero(diameters == d)
-        p, t, tg = instance_grains(mesh_sphere(float(d), g["mesh_size"]), centers[ids], np.ones(len(ids)), quats[ids])
+        p, t, tg = instance_grains(mesh_sphere(float(d), g.mesh_size), centers[ids], np.ones(len(ids)), quats[ids])
         parts.append((p, t + offset, ids[tg]))
         offset += len(p)
         representatives.append(int(ids[0]))
     points = np.concatenate([p for p, _, _ in parts])
     tets = np.concatenate([t for _, t, _ in parts])
     tet_grain = np.concatenate([tg for _, _, tg in parts])
-    if g["settle"]:
+    if g.settle:
         from .packing import settle_grains
 
-        if cfg["container"] is not None:
-            floor = cfg["container"]["lower"][2]
+        if cfg.container is not None:
+            floor = cfg.container.lower[2]
         else:
-            floor = max(w["point"][2] for w in cfg["walls"] if w["normal"][2] > 0 and w["normal"][0] == 0 and w["normal"][1] == 0)
+            floor = max(w.point[2] for w in cfg.walls if w.normal[2] > 0 and w.normal[0] == 0 and w.normal[1] == 0)
         points = settle_grains(points, tets, tet_grain, floor)
     return points, tets, tet_grain, representatives, layout
 
@@ -185,35 +172,31 @@ def build_model(cfg: dict, device: str):
     from .packing import box_walls
 
     points, tets, tet_grain, representatives, layout = build_grains(cfg)
-    sim = cfg["simulation"]
-    material = material_from_config(cfg["material"])
-    if cfg["material"].get("calibrated"):
-        from .calibrate import apply_calibration
-
-        apply_calibration(material, cfg)  # beam parameters left None come from the calibration cache
-    builder = ModelBuilder(material, gravity=sim["gravity"])
-    builder.mass_scaling = sim["mass_scaling"]
-    builder.local_damping = sim["damping"]
+    sim = cfg.simulation
+    material, material_source = resolve_material(cfg)  # beam parameters left unset come from the calibration cache
+    builder = ModelBuilder(material, gravity=sim.gravity)
+    builder.mass_scaling = sim.mass_scaling
+    builder.local_damping = sim.damping
     builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
     count = int(tet_grain.max()) + 1
     builder.add_grains(
         points,
         tets,
         tet_grain,
-        velocity=_per_grain(cfg["grains"]["velocity"], count),
-        angular_velocity=_per_grain(cfg["grains"]["angular_velocity"], count),
+        velocity=_per_grain(cfg.grains.velocity, count),
+        angular_velocity=_per_grain(cfg.grains.angular_velocity, count),
     )
     names = []
-    for k, w in enumerate(cfg["walls"]):
-        names.append(w["name"] or f"walls[{k}]")
-        builder.add_wall(w["point"], w["normal"], w["friction"], name=names[-1], stiffness=w["stiffness"])
-    box = cfg["container"]
+    for k, w in enumerate(cfg.walls):
+        names.append(w.name or f"walls[{k}]")
+        builder.add_wall(w.point, w.normal, w.friction, name=names[-1], stiffness=w.stiffness)
+    box = cfg.container
     if box is not None:
-        for name, point, normal in box_walls(box["lower"], box["upper"]):
+        for name, point, normal in box_walls(box.lower, box.upper):
             names.append(name)
-            builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
+            builder.add_wall(point, normal, box.friction, name=name, stiffness=box.stiffness)
     if box is not None:
-        lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
+        lo, hi = np.asarray(box.lower), np.asarray(box.upper)
         # round-off of given centers, or what a deposit's spring left pressed into the walls (about
         # 1e-3 d, more at the bottom of a deep bed: 2.3e-3 d for 700 grains on an H100)
         tol = 2e-3 * float(np.max(layout["diameters"]))
@@ -226,11 +209,11 @@ def build_model(cfg: dict, device: str):
                 f"a grain reaches outside the container (a vertex at [{p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}] m): "
                 "move grains.centers inside container.lower/upper"
             )
-    plate = cfg["plate"]
+    plate = cfg.plate
     plate_wall = -1
     if plate is not None:
-        axis = AXES[plate["axis"]]
-        position = plate["position"]
+        axis = AXES[plate.axis]
+        position = plate.position
         if position == "auto":
             position = float(points[:, axis].max())
         elif position < float(points[:, axis].max()) - 1e-12:
@@ -242,7 +225,7 @@ def build_model(cfg: dict, device: str):
         point[axis] = position
         normal = np.zeros(3)
         normal[axis] = -1.0
-        plate_wall = builder.add_wall(point, normal, plate["friction"], name="plate", stiffness=plate["stiffness"])
+        plate_wall = builder.add_wall(point, normal, plate.friction, name="plate", stiffness=plate.stiffness)
         names.append("plate")
     base_wall = -1
     if "base" in names:
@@ -250,30 +233,30 @@ def build_model(cfg: dict, device: str):
     elif plate is not None:
         # the wall facing the plate: its normal is the plate axis
         for k, w in enumerate(builder.walls):
-            if k != plate_wall and w.normal[AXES[plate["axis"]]] > 0.999:
+            if k != plate_wall and w.normal[AXES[plate.axis]] > 0.999:
                 base_wall = k
                 break
-    for mp in cfg["measuring_points"]:
-        builder.add_measuring_point(names.index(mp["wall"]), mp["center"], mp["radius"], mp["name"])
+    for mp in cfg.measuring_points:
+        builder.add_measuring_point(names.index(mp.wall), mp.center, mp.radius, mp.name)
     model = builder.finalize(device)
     model.plate_wall = plate_wall
     model.base_wall = base_wall
     model.deposit_info = layout["deposit"]
     model.host["grain_diameter"] = layout["diameters"]
-    if plate is not None and plate["stop_force"] is not None:
-        model.plate_stop_force = float(plate["stop_force"])
+    if plate is not None and plate.stop_force is not None:
+        model.plate_stop_force = float(plate.stop_force)
     return model
 
 
 def choose_dt(cfg: dict, model) -> float:
     """The step (s): ``dt_safety * dt_critical`` for "auto"; a user value above the critical step is refused."""
-    sim = cfg["simulation"]
+    sim = cfg.simulation
     crit = model.dt_critical
-    if sim["dt"] == "auto":
-        if sim["dt_safety"] >= 1.0:
+    if sim.dt == "auto":
+        if sim.dt_safety >= 1.0:
             raise ConfigError(f"simulation.dt_safety must be below 1 (got {sim['dt_safety']:g})")
-        return sim["dt_safety"] * crit
-    dt = sim["dt"]
+        return sim.dt_safety * crit
+    dt = sim.dt
     if dt > crit:
         raise ConfigError(
             f"simulation.dt = {dt:.3g} s exceeds the stable time step {crit:.3g} s of this model; "
@@ -463,8 +446,8 @@ class Simulation:
     def __init__(self, cfg: dict, out_dir=None, device: str | None = None, quiet: bool = True):
         self.cfg = cfg
         if device is not None:
-            cfg["simulation"]["device"] = device
-        self.device = cfg["simulation"]["device"]
+            cfg.simulation.device = device
+        self.device = cfg.simulation.device
         try:
             wp.get_device(self.device)
         except Exception:
@@ -496,7 +479,7 @@ class Simulation:
             self._set_plate_speed(self.rig.speed_at(0.0))  # the full speed without a ramp
         #: the plate load reached plate.stop_force (the run ends)
         self.stopped = False
-        self._use_graph = bool(cfg["simulation"]["cuda_graph"]) and self.model.device.is_cuda
+        self._use_graph = bool(cfg.simulation.cuda_graph) and self.model.device.is_cuda
         self._graph = None
         self._graph_key = None
         self._stop_watch = self.model.plate_stop_force < 1.0e38
@@ -504,7 +487,7 @@ class Simulation:
         #: steps a chunk may take before the skin (and the stop force) is checked
         self._chunk_limit = 64
         self.contacts = None
-        if cfg["simulation"]["block_contact"]:
+        if cfg.simulation.block_contact:
             from .contacts import Contacts
 
             self.contacts = Contacts(self.model)
@@ -569,7 +552,7 @@ class Simulation:
         """How far the run is toward its stop criterion, 0..1 (the progress bar shows it): the
         largest of the fraction of the steps to run (duration or plate.stop_displacement) and the
         plate's peak load over ``plate.stop_force``."""
-        total = self._total_steps or max(1, math.ceil(self.cfg["simulation"]["duration"] / self.dt - 1e-9))
+        total = self._total_steps or max(1, math.ceil(self.cfg.simulation.duration / self.dt - 1e-9))
         fraction = self.step_count / total
         if self._stop_watch:
             fraction = max(fraction, float(self.state.plate_peak_force.numpy()[0]) / self.model.plate_stop_force)
@@ -720,7 +703,7 @@ class Simulation:
             "damage": block_damage(model, intact),
         }
         lines = points = None
-        if self.cfg["output"]["beams_in_frames"] and model.beam_count:
+        if self.cfg.output.beams_in_frames and model.beam_count:
             lines = model.host["beam_blocks"][intact]
             points = model.host["block_rest_position"] + u
         name = f"frames/frame_{index:05d}.vtu"
@@ -746,13 +729,13 @@ class Simulation:
         )
 
         cfg, model = self.cfg, self.model
-        sim = cfg["simulation"]
+        sim = cfg.simulation
         dt = self.dt
-        total = max(1, int(math.ceil(sim["duration"] / dt - 1e-9)))
+        total = max(1, int(math.ceil(sim.duration / dt - 1e-9)))
         stop_reason = "duration"
-        plate = cfg["plate"]
-        if self.rig.active and plate["stop_displacement"] is not None:
-            travel = self.rig.steps_to_travel(plate["stop_displacement"], dt)
+        plate = cfg.plate
+        if self.rig.active and plate.stop_displacement is not None:
+            travel = self.rig.steps_to_travel(plate.stop_displacement, dt)
             if travel <= total:
                 total, stop_reason = max(1, travel), "stop_displacement"
         self._total_steps = total
@@ -775,13 +758,13 @@ class Simulation:
                 f"simulation.duration = {sim['duration']:g} s: the run already reached t = {self.time:.6g} s "
                 f"(step {self.step_count}); pass --set simulation.duration=... beyond it to go on"
             )
-        if sim["output_interval"] is not None or self._history_every is None:
-            interval = sim["output_interval"] or sim["duration"] / 100.0
+        if sim.output_interval is not None or self._history_every is None:
+            interval = sim.output_interval or sim.duration / 100.0
             self._history_every = max(1, int(round(interval / dt)))
         every = self._history_every
-        frames = cfg["output"]["frames"]
+        frames = cfg.output.frames
         frame_every = _on_grid(total / frames, every) if frames else 0
-        interval = cfg["output"]["checkpoint_interval"]
+        interval = cfg.output.checkpoint_interval
         checkpoint_every = _on_grid(interval / dt, every) if interval else 0
         out = self.out_dir
         history = None
@@ -858,7 +841,7 @@ class Simulation:
         if out is not None:
             save_checkpoint(out / CHECKPOINT_NAME, self)
         if interrupted:
-            summary = {"steps": self.step_count, "simulated_time": self.time, "duration": sim["duration"],
+            summary = {"steps": self.step_count, "simulated_time": self.time, "duration": sim.duration,
                        "checkpoint": str(out / CHECKPOINT_NAME) if out is not None else None}
             return RunResult(out, summary, interrupted=True)
         stepping = self.stepping_seconds

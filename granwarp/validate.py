@@ -101,8 +101,8 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
     cfg = config_mod.validate(raw)
     lo = float(build_grains(cfg)[0][:, 2].min())
     gap = 1.0e-3 * mesh_size
-    cfg["grains"]["centers"] = [[0.0, 0.0, gap - lo]]
-    cfg["walls"] = [{"point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0], "friction": friction, "stiffness": floor_stiffness, "name": "floor"}]
+    cfg.grains.centers = [[0.0, 0.0, gap - lo]]
+    cfg.walls = [config_mod.WallConfig(point=[0.0, 0.0, 0.0], normal=[0.0, 0.0, 1.0], friction=friction, stiffness=floor_stiffness, name="floor")]
     sim = Simulation(cfg, device=device)
     model = sim.model
     _, V0, _, inertia = grain_motion(model, sim.state)

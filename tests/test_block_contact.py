@@ -103,11 +103,11 @@ def test_stack_of_three_grains_rests(tmp_path):
     path = tmp_path / "stack.toml"
     path.write_text(STACK)
     cfg = load_config(path)
-    mesh_size = cfg["grains"]["mesh_size"]
-    template = mesh_sphere(cfg["grains"]["diameter"], mesh_size).centered()
+    mesh_size = cfg.grains.mesh_size
+    template = mesh_sphere(cfg.grains.diameter, mesh_size).centered()
     z_lo, z_hi = template.points[:, 2].min(), template.points[:, 2].max()
     gap = 2.0e-6  # m: the faceted grains start just apart, pole on pole
-    cfg["grains"]["centers"] = [[0.0, 0.0, -z_lo + gap + k * (z_hi - z_lo + gap)] for k in range(3)]
+    cfg.grains.centers = [[0.0, 0.0, -z_lo + gap + k * (z_hi - z_lo + gap)] for k in range(3)]
     sim = Simulation(cfg)
     h = sim.model.host
     g, m = h["block_grain"], h["block_mass"]

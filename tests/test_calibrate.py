@@ -7,7 +7,7 @@ from granwarp.kernels.beam import launch_beam_forces
 from helpers import DEVICES
 
 from granwarp.builder import Material, ModelBuilder
-from granwarp.calibrate import (
+from granwarp.calibration.stiffness import (
     StiffnessOperator,
     calibrate_stiffness,
     compression_test,
@@ -158,9 +158,9 @@ def test_cli_writes_a_runnable_calibrated_config(tmp_path, cache):
     assert main(["calibrate", str(src), "--out", str(out), "--stiffness-only", "--quiet"]) == 0
     cfg = load_config(out)
     r = calibrate_stiffness(30.0e9, 0.22, 0.015)  # cached by the CLI call
-    np.testing.assert_allclose(cfg["material"]["beam_young"], r["beam_young"], rtol=1e-12)
+    np.testing.assert_allclose(cfg.material.beam_young, r["beam_young"], rtol=1e-12)
     model = build_model(cfg, "cpu")
-    assert model.material.beam_young == cfg["material"]["beam_young"]
+    assert model.material.beam_young == cfg.material.beam_young
     assert main(["calibrate", str(tmp_path / "missing.toml"), "--quiet"]) == 2
 
 
@@ -170,7 +170,7 @@ def test_shipped_calibration_serves_an_empty_cache(cache):
     is what a fresh calibration computes."""
     import json
 
-    from granwarp.calibrate import PACKAGED_CALIBRATIONS
+    from granwarp.calibration.cache import PACKAGED_CALIBRATIONS
     from granwarp.config import validate
     from granwarp.simulation import build_model
 

@@ -82,10 +82,10 @@ def test_overrides_and_defaults(tmp_path):
     """Check that --set overrides any key and that defaults are filled in (concrete material)."""
     path = _write(tmp_path, GOOD)
     cfg = load_config(path, ["material.young=2.0e10", "simulation.seed=7", 'simulation.device="cpu"'])
-    assert cfg["material"]["young"] == 2.0e10
-    assert cfg["simulation"]["seed"] == 7
-    assert cfg["material"]["density"] == 2400.0
-    assert cfg["walls"][0]["friction"] == 0.5
+    assert cfg.material.young == 2.0e10
+    assert cfg.simulation.seed == 7
+    assert cfg.material.density == 2400.0
+    assert cfg.walls[0].friction == 0.5
 
 
 def test_run_writes_outputs(tmp_path, capsys):
@@ -107,4 +107,4 @@ def test_run_writes_outputs(tmp_path, capsys):
     assert (out / "frames.pvd").exists() and list((out / "frames").glob("*.vtu"))
     # the resolved config runs again as it is
     cfg = load_config(out / "config.toml")
-    assert cfg["grains"]["mesh_size"] == 0.008
+    assert cfg.grains.mesh_size == 0.008

@@ -140,7 +140,7 @@ def test_plate_ramp_follows_the_linear_speed_rise(tmp_path, watched):
     over = [f"plate.velocity={v}", f"plate.ramp_time={T}", "plate.stop_displacement=4.0e-4", "simulation.block_contact=false",
             "simulation.output_interval=2.0e-5"]
     cfg = _config(tmp_path, text, over + (["plate.stop_force=1.0e7"] if watched else []))
-    assert (cfg["plate"]["stop_force"] is not None) == watched
+    assert (cfg.plate.stop_force is not None) == watched
     sim = gw.Simulation(cfg, out_dir=tmp_path / "ramp")
     s = sim.run().summary
     assert s["stop_reason"] == "stop_displacement"

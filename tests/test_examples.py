@@ -5,9 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from granwarp.calibrate import apply_calibration
+from granwarp.calibration.cache import resolve_material
 from granwarp.config import load_config
-from granwarp.simulation import material_from_config
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
 
@@ -23,9 +22,9 @@ def test_example_is_calibrated_from_the_shipped_table(path, empty_cache):
     """Load each example and check that it runs calibrated (the default path) with every beam
     parameter filled from the shipped table, none computed."""
     cfg = load_config(path)
-    assert cfg["material"]["calibrated"], f"{path.name}: material.calibrated should be true"
-    material = material_from_config(cfg["material"])
-    apply_calibration(material, cfg)
+    assert cfg.material.calibrated, f"{path.name}: material.calibrated should be true"
+    material, source = resolve_material(cfg)
+    assert source == {"stiffness": "granwarp/calibrations.json", "strength": "granwarp/calibrations.json"}
     for name in ("beam_young", "beam_poisson", "beam_tensile_strength", "beam_shear_strength"):
         assert getattr(material, name) is not None, name
     # the calibrated lattice is stiffer and stronger than the macroscopic targets it reproduces

@@ -342,7 +342,7 @@ def test_postprocess_run_on_a_simulation(tmp_path):
     assert summary["largest_fragment_fraction"] == pytest.approx(1.0)
     assert summary["t10"] == pytest.approx(0.0)
     assert 0.017 < summary["t10_d0"] <= 0.0201  # the meshed sphere's size
-    mass = sim.cfg["material"]["density"] * sim.model.host["block_volume"].sum()
+    mass = sim.cfg.material.density * sim.model.host["block_volume"].sum()
     assert summary["fragment_mass"] == pytest.approx(mass, rel=1e-5)
     for name in ("fragments.csv", "sieve.csv", "sieve.png"):
         assert (tmp_path / "run" / name).is_file()

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from helpers import DEVICES
 
-import granwarp.calibrate as cal
-from granwarp.calibrate import crush_sphere, hiramatsu_oka_force, hiramatsu_oka_strength
+import granwarp.calibration.strength as cal
+from granwarp.calibration.strength import crush_sphere, hiramatsu_oka_force, hiramatsu_oka_strength
 
 CONCRETE = {"young": 30.0e9, "poisson": 0.2, "tensile_strength": 3.0e6, "shear_strength": 9.0e6}
 

@@ -22,7 +22,7 @@ def main(cases):
 
     import matplotlib.pyplot as plt
 
-    from granwarp.calibrate import calibrate_config, crush_sphere, hiramatsu_oka_force
+    from granwarp.calibration.strength import calibrate_config, crush_sphere, hiramatsu_oka_force
     from granwarp.config import load_config
 
     cfg = load_config(RESULTS.parent.parent / "examples" / "crush_single.toml")

@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from granwarp.calibrate import CALIBRATION_REVISION, PACKAGED_CALIBRATIONS, _packaged_key
+from granwarp.calibration.cache import CALIBRATION_REVISION, PACKAGED_CALIBRATIONS, _packaged_key
 
 
 def main(argv=None) -> int:

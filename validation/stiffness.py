@@ -13,7 +13,7 @@ def main():
     setup()
     import matplotlib.pyplot as plt
 
-    from granwarp.calibrate import calibrate_stiffness, compression_test, mesh_box
+    from granwarp.calibration.stiffness import calibrate_stiffness, compression_test, mesh_box
 
     h = 0.005
     mesh = mesh_box(8 * h, h)

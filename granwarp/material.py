@@ -1,0 +1,77 @@
+"""The bonded-block material: every parameter declared once, with its unit, default and meaning.
+
+The ``[material]`` section of a configuration is this dataclass plus ``calibrated``
+(:class:`granwarp.config.MaterialConfig`); :class:`granwarp.builder.ModelBuilder` takes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from . import checks as ck
+from .checks import setting
+
+
+@dataclass(kw_only=True)
+class Material:
+    """Bonded-block material (SI). Defaults are a plain concrete.
+
+    ``beam_young``, ``beam_poisson``, ``beam_tensile_strength`` and ``beam_shear_strength`` are the
+    beams' own parameters from a calibration (``granwarp calibrate``, :mod:`granwarp.calibrate`);
+    None: the beams use ``young``, ``poisson`` and the strengths directly.
+    """
+
+    density: float = setting(2400.0, ck.positive, "kg/m^3", "density of the grains' solid")
+    young: float = setting(30.0e9, ck.positive, "Pa", "Young's modulus of the material (of the beams when not calibrated)")
+    poisson: float = setting(0.2, ck.poisson, "", "Poisson ratio of the material, in (-1, 0.5)")
+    tensile_strength: float = setting(3.0e6, ck.positive, "Pa", "tensile strength of the material (of the beams when not calibrated)")
+    shear_strength: float = setting(9.0e6, ck.positive, "Pa", "shear strength of the material (of the beams when not calibrated)")
+    friction: float = setting(0.5, ck.non_negative, "", "Coulomb friction coefficient of block-block contacts")
+    restitution: float = setting(0.5, ck.restitution, "", "coefficient of restitution of the contacts, in (0, 1]")
+    contact_stiffness: float | None = setting(
+        None, ck.optional(ck.positive), "Pa/m",
+        "normal contact stiffness kn per unit contact area; unset: 0.1 young / h with h the mean beam length",
+    )
+    shear_stiffness_ratio: float | None = setting(
+        None, ck.optional(ck.non_negative), "", "tangential over normal contact stiffness ks/kn; unset: 1 / (2 (1 + poisson))"
+    )
+    beam_damping: float = setting(0.05, ck.below_one, "", "damping ratio of each beam's axial mode (stiffness-proportional)")
+    shear_coefficient: float = setting(0.9, ck.positive, "", "Timoshenko shear coefficient kappa of the circular beam section")
+    unbreakable: bool = setting(False, ck.boolean, "", "true: no beam ever breaks")
+    beam_young: float | None = setting(None, ck.optional(ck.positive), "Pa", "Young's modulus of the beams (from a calibration)")
+    beam_poisson: float | None = setting(
+        None, ck.optional(ck.beam_poisson), "",
+        "beam shear parameter: G_beam = beam_young / (2 (1 + beam_poisson)); a lattice parameter that may exceed 0.5",
+    )
+    beam_tensile_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "tensile strength of the beams (from a calibration)")
+    beam_shear_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "shear strength of the beams (from a calibration)")
+
+    def validate(self, prefix="material"):
+        """Raise ConfigError naming the first invalid field."""
+        ck.check_fields(self, prefix)
+
+    @property
+    def shear_modulus(self) -> float:
+        return self.young / (2.0 * (1.0 + self.poisson))
+
+    @property
+    def beam_modulus(self) -> float:
+        """Young's modulus of the beams (Pa): ``beam_young`` when calibrated, else ``young``."""
+        return self.young if self.beam_young is None else self.beam_young
+
+    @property
+    def beam_shear_modulus(self) -> float:
+        """Shear modulus of the beams (Pa) from :attr:`beam_modulus` and ``beam_poisson`` (else ``poisson``)."""
+        nu = self.poisson if self.beam_poisson is None else self.beam_poisson
+        return self.beam_modulus / (2.0 * (1.0 + nu))
+
+
+#: the names of the material parameters, in declaration order
+MATERIAL_FIELDS = tuple(f.name for f in fields(Material))
+
+
+def material_of(obj) -> Material:
+    """The :class:`Material` part of ``obj`` (a Material, a subclass such as the config's section, or a dict)."""
+    get = obj.get if isinstance(obj, dict) else lambda k, d=None: getattr(obj, k, d)
+    defaults = Material()
+    return Material(**{k: get(k, getattr(defaults, k)) for k in MATERIAL_FIELDS})
