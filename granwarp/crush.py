@@ -42,7 +42,7 @@ class PlateRig:
         self.up[axis] = 1.0
         self.speed = float(plate.velocity)
         #: s: the plate's speed rises linearly from 0 to ``speed`` over this time (0: full speed at once)
-        self.ramp_time = float(plate.get("ramp_time", 0.0) or 0.0)
+        self.ramp_time = float(plate.ramp_time)
         #: m/s: the speed the plate has now (below ``speed`` during the ramp; set by the Simulation)
         self.current_speed = self.speed
         self.start = float(h["wall_point"][model.plate_wall][axis])
@@ -132,43 +132,3 @@ class PlateRig:
             }
         )
         return out
-
-
-def plot_load_displacement(history: dict, path, title: str = "") -> None:
-    """Write the load-displacement picture: plate force (kN) against plate displacement (mm), and
-    the measuring points' forces beside it when there are any."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .output import atomic_write_bytes
-
-    names = [c for c in history if c.startswith("force_")]
-    disp = history["plate_displacement"] * 1e3
-    fig, axes = plt.subplots(1, 2 if names else 1, figsize=(11 if names else 6, 4.5), squeeze=False)
-    ax = axes[0, 0]
-    ax.plot(disp, history["plate_force"] * 1e-3, color="C0", lw=1.2, label="plate")
-    if "base_force" in history:
-        ax.plot(disp, history["base_force"] * 1e-3, color="C1", lw=0.8, alpha=0.7, label="base")
-    ax.set_xlabel("plate displacement (mm)")
-    ax.set_ylabel("force (kN)")
-    ax.set_title(title or "load-displacement")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    if names:
-        ax2 = axes[0, 1]
-        for k, c in enumerate(names):
-            ax2.plot(disp, history[c] * 1e-3, lw=1.0, color=f"C{k}", label=c[len("force_"):])
-        ax2.set_xlabel("plate displacement (mm)")
-        ax2.set_ylabel("force (kN)")
-        ax2.set_title("measuring points on the base")
-        ax2.grid(alpha=0.3)
-        ax2.legend()
-    fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())

@@ -13,9 +13,8 @@ intact beams. This module
 * sieves them like a laboratory sieve analysis (:func:`sieve` -> :class:`SieveResult`:
   cumulative percent passing by mass, overall and per initial layer, with the sieve
   rule chosen by name from :data:`SIEVE_RULES`),
-* writes the results (``fragments.csv``, ``sieve.csv``, ``sieve.png`` and a dict for
-  ``summary.json``), every file atomically (temporary file in the same directory, then
-  :func:`os.replace`).
+* summarises them for ``summary.json`` (:func:`sieve_summary`); :mod:`granwarp.reports` writes
+  ``fragments.csv``, ``sieve.csv`` and ``sieve.png``.
 
 Everything is vectorized numpy: there is no Python loop over blocks, beams or
 fragments, so 10^6 blocks and 2*10^6 beams take seconds.
@@ -26,8 +25,6 @@ laboratory would.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from typing import Callable
 
@@ -47,9 +44,6 @@ __all__ = [
     "passes_sieve",
     "sieve",
     "t10",
-    "write_fragments_csv",
-    "write_sieve_csv",
-    "plot_sieve",
     "sieve_summary",
 ]
 
@@ -570,119 +564,6 @@ def sieve(fragments: Fragments, apertures_m=None, layers: int = 1, rule="interme
         t10=float(t10_value),
         d0=float(d0) if d0 is not None else float("nan"),
     )
-
-
-# ----------------------------------------------------------------------------------
-# Writers
-# ----------------------------------------------------------------------------------
-
-
-def _atomic_write(path, write):
-    """Call ``write(file)`` on a temporary file next to ``path``, then os.replace it."""
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    base = os.path.basename(path)
-    stem, ext = os.path.splitext(base)
-    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{ext}", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def _csv_text(header, columns, fmts):
-    """Rows of ``columns`` (list of (K,) arrays) formatted with ``fmts``, as bytes.
-
-    Formatting text is inherently per row; a ``%`` format over zipped Python lists is
-    the fastest pure-Python way (about 3 s for 10^6 fragments).
-    """
-    row_fmt = ",".join(fmts)
-    lists = [np.asarray(c).tolist() for c in columns]
-    lines = [",".join(header)]
-    lines.extend(row_fmt % row for row in zip(*lists))
-    return ("\n".join(lines) + "\n").encode()
-
-
-FRAGMENT_CSV_COLUMNS = (
-    "id", "block_count", "volume", "mass", "centroid_x", "centroid_y", "centroid_z",
-    "L", "I", "S", "grain", "grain_count", "layer",
-)
-
-
-def write_fragments_csv(path, fragments: Fragments) -> None:
-    """Write ``fragments.csv``: one row per fragment (SI units: m^3, kg, m)."""
-    k = fragments.count
-    c = np.asarray(fragments.centroid).reshape(-1, 3)
-    d = np.asarray(fragments.dimensions).reshape(-1, 3)
-    columns = [
-        np.arange(k), fragments.block_count, fragments.volume, fragments.mass,
-        c[:, 0], c[:, 1], c[:, 2], d[:, 0], d[:, 1], d[:, 2],
-        fragments.grain, fragments.grain_count, fragments.layer,
-    ]
-    fmts = ["%d", "%d"] + ["%.10g"] * 8 + ["%d", "%d", "%d"]
-    data = _csv_text(FRAGMENT_CSV_COLUMNS, columns, fmts)
-    _atomic_write(path, lambda fh: fh.write(data))
-
-
-def write_sieve_csv(path, result: SieveResult) -> None:
-    """Write ``sieve.csv``: aperture_mm, percent_passing, percent_passing_layer_0, ...
-
-    Layer columns go bottom layer first; a layer without mass reads ``nan``.
-    """
-    layers = np.asarray(result.percent_passing_layer).reshape(-1, len(result.aperture_mm))
-    header = ["aperture_mm", "percent_passing"] + [f"percent_passing_layer_{i}" for i in range(layers.shape[0])]
-    columns = [result.aperture_mm, result.percent_passing] + [layers[i] for i in range(layers.shape[0])]
-    data = _csv_text(header, columns, ["%.6g"] + ["%.8g"] * (len(columns) - 1))
-    _atomic_write(path, lambda fh: fh.write(data))
-
-
-def plot_sieve(path, result: SieveResult) -> None:
-    """Plot the cumulative passing curves (``sieve.png``): log aperture axis in mm, one
-    curve overall and one per initial layer, as in a laboratory sieve analysis.
-
-    Uses the Agg canvas directly (no global matplotlib backend switch).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.4, 4.4), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    a = np.asarray(result.aperture_mm)
-    ax.plot(a, result.percent_passing, "k-o", lw=2, ms=4, label="all fragments")
-    layers = np.asarray(result.percent_passing_layer).reshape(-1, len(a))
-    if layers.shape[0] > 1:
-        for i in range(layers.shape[0]):
-            name = "bottom" if i == 0 else ("top" if i == layers.shape[0] - 1 else "middle")
-            ax.plot(a, layers[i], "--s", lw=1.2, ms=3, label=f"layer {i} ({name})")
-    ax.set_xscale("log")
-    ax.set_xlabel("sieve aperture (mm)")
-    ax.set_ylabel("cumulative passing by mass (%)")
-    ax.set_ylim(-2, 102)
-    if a.size:
-        ax.set_xticks(a)
-        ax.set_xticklabels([f"{x:g}" for x in a], rotation=90, fontsize=7)
-        ax.minorticks_off()
-    ax.grid(True, which="major", alpha=0.3)
-    title = f"Sieve analysis ({result.fragment_count} fragments, rule: {result.rule})"
-    if np.isfinite(result.t10):
-        title += f", t10 = {result.t10:.1f}%"
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-
-    def write(fh):
-        fig.savefig(fh, format="png")
-
-    _atomic_write(path, write)
 
 
 def _json_float(x):

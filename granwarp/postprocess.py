@@ -22,27 +22,25 @@ See ``docs/fragments.md`` for the sieve rule and the columns of the outputs.
 from __future__ import annotations
 
 import os
-import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from .errors import ConfigError, GranwarpError
-from .geometry import tet_volume
-from .output import have_matplotlib
 from .fragments import (
     DEFAULT_APERTURES_MM,
     SIEVE_RULES,
     connected_components,
     find_fragments,
     grain_layers,
-    plot_sieve,
     sieve,
     sieve_summary,
-    write_fragments_csv,
-    write_sieve_csv,
 )
+from .geometry import tet_volume
+from .output import have_matplotlib
+from .reports import plot_sieve, write_fragments_csv, write_sieve_csv
 
 __all__ = [
     "analyze_fragments",

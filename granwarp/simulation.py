@@ -41,6 +41,7 @@ from .output import (
     write_pvd,
 )
 from .progress import Progress
+from .reports import plot_load_displacement
 from .solver import Solver
 
 HISTORY_COLUMNS = [
@@ -834,7 +835,6 @@ class Simulation:
                 history.close()
             progress.close()
         if history is not None and self.rig.active and have_matplotlib():
-            from .crush import plot_load_displacement
             from .output import read_history
 
             plot_load_displacement(read_history(out / "history.csv"), out / "load_displacement.png", title=f"{out.name}")

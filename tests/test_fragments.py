@@ -18,13 +18,11 @@ from granwarp.fragments import (
     find_fragments,
     grain_layers,
     passes_sieve,
-    plot_sieve,
     sieve,
     sieve_summary,
     t10,
-    write_fragments_csv,
-    write_sieve_csv,
 )
+from granwarp.reports import plot_sieve, write_fragments_csv, write_sieve_csv
 
 # ----------------------------------------------------------------------------------
 # Test geometry helpers
