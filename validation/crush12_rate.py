@@ -1,19 +1,19 @@
 """Rate study of crush12: the plate load at 20/40/60/80% of the final displacement for runs at
-different plate speeds (histories in docs/data/crush12/), the change from the faster run of each
-pair against the issue's 10% criterion, and the picture docs/images/crush12_rate.png.
+different plate speeds (histories in validation/data/crush12/), the change from the faster run of
+each pair against the 10% criterion, and the picture docs/images/crush12_rate.png.
 
 The load "at" a displacement is the mean of the history rows within +-0.5 mm of it (5 rows at
 0.5 m/s, 10 at 0.25 m/s with ``output_interval = 4e-4 s``); the final displacement is the smaller
 of the runs' displacements at 50 kN. Usage: python validation/crush12_rate.py [--old | --h10 | --ensemble | --ensemble-h10]
-(``--old``: the session-2 runs with uncalibrated 3 MPa beams and absolute damping; ``--h10``: the
-same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``: that rig with three or four orientation
-seeds per speed and with a plate ramp, the criterion on the seed means and the plate work, beside
-the seed spread of a single run; ``--ensemble``: the example with the current beams on an H100,
-five seeds at 0.5 and 0.25 m/s and two at 0.125 m/s, the change by band width, the same run made
-twice, and docs/images/crush12_rate_5mm.png). The ensemble tables also give the band mean, the
-mean plate force over +-10% of the final displacement about each point (the plate work over the
-band divided by its width), which averages over the saw-tooth of single grains splitting, and one
-standard error of each change from the seed scatter.)"""
+(default: one seed per speed with 18.84 MPa beams; ``--old``: uncalibrated 3 MPa beams and damping
+of the absolute velocity; ``--h10``: the same rig at a 10 mm mesh on the CPU; ``--ensemble-h10``:
+that rig with three or four orientation seeds per speed and with a plate ramp, the criterion on the
+seed means and the plate work, beside the seed spread of a single run; ``--ensemble``: the example
+with the shipped beams on an H100, five seeds at 0.5 and 0.25 m/s and two at 0.125 m/s, the change
+by band width, the same run made twice, and docs/images/crush12_rate_5mm.png). The ensemble tables
+also give the band mean, the mean plate force over +-10% of the final displacement about each point
+(the plate work over the band divided by its width), which averages over the saw-tooth of single
+grains splitting, and one standard error of each change from the seed scatter.)"""
 
 import itertools
 import sys
@@ -24,54 +24,51 @@ import numpy as np
 import granwarp as gw
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "docs" / "data" / "crush12"
-#: calibrated beams, damping about the compression field (the example as it is), H100, session 4
+DATA = ROOT / "validation" / "data" / "crush12"
+#: the example with 18.84 MPa beams (5% stronger than the shipped 17.92 MPa), H100, seed 1
 RUNS = {
-    "S = 100, v = 0.5 m/s": "history_cal_v0.5_S100.csv",
-    "S = 100, v = 0.25 m/s": "history_cal_v0.25_S100.csv",
+    "S = 100, v = 0.5 m/s": "history_h5_v0.5_S100_seed1_beam18.84MPa.csv",
+    "S = 100, v = 0.25 m/s": "history_h5_v0.25_S100_seed1_beam18.84MPa.csv",
 }
-#: session 2: uncalibrated 3 MPa beams, damping of the absolute velocity
+#: uncalibrated 3 MPa beams, local damping of the absolute velocity
 RUNS_OLD = {
-    "S = 100, v = 0.5 m/s": "history_v0.5_S100.csv",
-    "S = 100, v = 0.25 m/s": "history_v0.25_S100.csv",
-    "S = 1e4, v = 0.05 m/s": "history_v0.05_S1e4.csv",
+    "S = 100, v = 0.5 m/s": "history_h5_v0.5_S100_seed1_uncalibrated.csv",
+    "S = 100, v = 0.25 m/s": "history_h5_v0.25_S100_seed1_uncalibrated.csv",
+    "S = 1e4, v = 0.05 m/s": "history_h5_v0.05_S1e4_seed1_uncalibrated.csv",
 }
-#: the same rig at a 10 mm mesh (3,072 tets, 10 mm calibrated beams) on the CPU, session 4
+#: the same rig at a 10 mm mesh (3,072 tets, 10 mm calibrated beams) on the CPU
 RUNS_H10 = {
-    "10 mm, S = 100, v = 0.5 m/s": "history_cal_h10_v0.5_S100.csv",
-    "10 mm, S = 100, v = 0.25 m/s": "history_cal_h10_v0.25_S100.csv",
+    "10 mm, S = 100, v = 0.5 m/s": "history_h10_v0.5_S100_seed1.csv",
+    "10 mm, S = 100, v = 0.25 m/s": "history_h10_v0.25_S100_seed1.csv",
 }
-#: the 10 mm rig with four orientation seeds per speed (seeds 1-3 session 5, all resumed to 18 mm
-#: in session 6 but the 0.5 m/s seed-1 run, which went to 50 kN; seed 4 session 7; 0.125 m/s: to 8.2 mm)
+#: the 10 mm rig with four orientation seeds per speed (to 18 mm, but the 0.5 m/s seed-1 run, which
+#: went to 50 kN) and three at 0.125 m/s (to 8.2 mm, the 10-30% band)
 ENSEMBLE_H10 = {
-    # seed 4: session 7, the same session-4 code, to 18 mm
-    "v = 0.5 m/s": ["history_cal_h10_v0.5_S100.csv"] + [f"history_cal_h10_v0.5_S100_s{s}.csv" for s in (2, 3, 4)],
-    "v = 0.25 m/s": ["history_cal_h10_v0.25_S100.csv"] + [f"history_cal_h10_v0.25_S100_s{s}.csv" for s in (2, 3, 4)],
-    # seeds 1-2 session 6, seed 3 session 7, the current code, stopped at 8.2 mm (the 10-30% band)
-    "v = 0.125 m/s": ["history_cal_h10_v0.125_S100.csv", "history_cal_h10_v0.125_S100_s2.csv", "history_cal_h10_v0.125_S100_s3.csv"],
+    "v = 0.5 m/s": [f"history_h10_v0.5_S100_seed{s}.csv" for s in (1, 2, 3, 4)],
+    "v = 0.25 m/s": [f"history_h10_v0.25_S100_seed{s}.csv" for s in (1, 2, 3, 4)],
+    "v = 0.125 m/s": [f"history_h10_v0.125_S100_seed{s}.csv" for s in (1, 2, 3)],
 }
-#: the same with the plate speed ramped up over 4 ms (session 5; seeds 1-2 at 0.5 m/s, seed 1 at 0.25 m/s;
+#: the same with the plate speed ramped up over 4 ms (seeds 1-2 at 0.5 m/s, seed 1 at 0.25 m/s;
 #: stopped at 10.6 mm)
 RAMP_H10 = {
-    "ramp, v = 0.5 m/s": ["history_cal_h10_ramp4ms_v0.5_S100.csv", "history_cal_h10_ramp4ms_v0.5_S100_s2.csv"],
-    "ramp, v = 0.25 m/s": ["history_cal_h10_ramp4ms_v0.25_S100.csv"],
+    "ramp, v = 0.5 m/s": ["history_h10_v0.5_S100_seed1_ramp4ms.csv", "history_h10_v0.5_S100_seed2_ramp4ms.csv"],
+    "ramp, v = 0.25 m/s": ["history_h10_v0.25_S100_seed1_ramp4ms.csv"],
 }
-#: the example with the session-5 beams (17.92 MPa) on an H100: orientation seeds 1-5 at 0.5 and
-#: 0.25 m/s, one run each (0.5 m/s seed 1: session 6, to 50 kN; seed 2: session 6, to 17.5 mm; the
-#: rest: session 7, to 17.2 mm, the same physics code), seeds 1-2 at 0.125 m/s (session 6, 8.2 mm)
+#: the example with the shipped beams (17.92 MPa) on an H100: orientation seeds 1-5 at 0.5 and
+#: 0.25 m/s, one run each (0.5 m/s seed 1 to 50 kN, seed 2 to 17.5 mm, the rest to 17.2 mm), seeds
+#: 1-2 at 0.125 m/s (to 8.2 mm)
 ENSEMBLE_5MM = {
-    "v = 0.5 m/s": ["history_s6_v0.5_S100_s1.csv", "history_s6_v0.5_S100_s2.csv"]
-    + [f"history_s7_v0.5_S100_s{s}.csv" for s in (3, 4, 5)],
-    "v = 0.25 m/s": [f"history_s7_v0.25_S100_s{s}.csv" for s in (1, 2, 3, 4, 5)],
-    "v = 0.125 m/s": ["history_s6_v0.125_S100_s1.csv", "history_s6_v0.125_S100_s2.csv"],
+    "v = 0.5 m/s": [f"history_h5_v0.5_S100_seed{s}.csv" for s in (1, 2, 3, 4, 5)],
+    "v = 0.25 m/s": [f"history_h5_v0.25_S100_seed{s}.csv" for s in (1, 2, 3, 4, 5)],
+    "v = 0.125 m/s": [f"history_h5_v0.125_S100_seed{s}.csv" for s in (1, 2)],
 }
-#: the same run twice (same code, config and seed, 0.25 m/s, H100): session 6's, stopped at 12.7 and
-#: 13.9 mm, and session 7's. They part because the GPU's float32 atomic sums add in a varying order.
-REPEATS_5MM = {f"seed {s}": (f"history_s6_v0.25_S100_s{s}.csv", f"history_s7_v0.25_S100_s{s}.csv") for s in (1, 2)}
+#: the same run twice (same code, config and seed, 0.25 m/s, H100): a repeat stopped at 12.7 and
+#: 13.9 mm, and the ensemble's run. They part because the GPU's float32 atomic sums add in a varying order.
+REPEATS_5MM = {f"seed {s}": (f"history_h5_v0.25_S100_seed{s}_repeat.csv", f"history_h5_v0.25_S100_seed{s}.csv") for s in (1, 2)}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 BAND = 0.1  # the band mean at a fraction f is the mean plate force over (f - BAND, f + BAND) x final
 STOP_FORCE = 50.0e3  # N, the example's plate.stop_force
-TOLERANCE = 0.10  # the issue's criterion: halving the speed changes the load by less than 10%
+TOLERANCE = 0.10  # the criterion: halving the speed changes the load by less than 10%
 
 
 def window_mean(h, x, key, half=0.5e-3):
@@ -223,7 +220,7 @@ def repeat_table(pairs, final):
     """Print the point load and band mean of the same run made twice (``pairs``: name -> two history
     files) at 20/40/60% of ``final`` (m), where both runs reach: the part of the seed spread that is
     not the orientations but the chaotic growth of round-off."""
-    print("\nthe same run twice (same seed and code, two sessions):")
+    print("\nthe same run twice (same seed, code and config):")
     for name, files in pairs.items():
         a, b = (gw.read_history(DATA / f) for f in files)
         end = min(a["plate_displacement"][-1], b["plate_displacement"][-1])
@@ -262,7 +259,7 @@ def main(argv=None):
         final, _ = ensemble_table(ENSEMBLE_5MM)
         window_table(ENSEMBLE_5MM, final)
         repeat_table(REPEATS_5MM, final)
-        print("\nthe session-4 pair (18.84 MPa beams, one seed per speed):")
+        print("\nthe pair with 18.84 MPa beams (one seed per speed):")
         ensemble_table({k: [f] for k, f in RUNS.items()})
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
         grid = np.linspace(0.0, final, 600)
