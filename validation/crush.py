@@ -15,6 +15,15 @@ import sys
 import numpy as np
 from common import IMAGES, RESULTS, log, save, setup
 
+#: the most samples a load or energy curve keeps in crush.json (the peak and the energies at the
+#: peak and at the stop are stored exactly beside it)
+CURVE_POINTS = 250
+
+
+def curve(values, step):
+    """Every ``step``-th sample of ``values``, rounded to 4 significant digits: a curve for the plots."""
+    return [float(f"{v:.4g}") for v in np.asarray(values)[::step]]
+
 
 def main(cases):
     setup()
@@ -44,15 +53,19 @@ def main(cases):
     for name in cases:
         m, d, h, v = plan[name]
         r = crush_sphere(m, d, h, seed=0, plate_speed=v, log=log)
+        peak, step = int(np.argmax(r.force)), max(1, -(-len(r.force) // CURVE_POINTS))
         target = hiramatsu_oka_force(m["tensile_strength"], d)
         out[name] = {
             "diameter": d, "mesh_size": h, "plate_speed": v, "target_strength": m["tensile_strength"],
             "beam_tensile_strength": m["beam_tensile_strength"], "peak_force": r.peak_force, "target_force": target,
             "strength": r.strength, "peak_travel": r.peak_displacement, "broken_fraction": r.broken_fraction,
             "steps": r.steps, "dt": r.dt, "wall_seconds": r.wall_seconds, "stopped": r.stopped,
-            "travel": r.displacement[::10].tolist(), "force": r.force[::10].tolist(),
-            "energy": {k: e[::10].tolist() for k, e in r.energy.items()},
+            "energy_at_peak": {k: float(e[peak]) for k, e in r.energy.items()},
+            "energy_at_stop": {k: float(e[-1]) for k, e in r.energy.items()},
+            "travel": curve(r.displacement, step), "force": curve(r.force, step),
         }
+        if name == "base":  # the energy budget figure
+            out[name]["energy"] = {k: curve(e, step) for k, e in r.energy.items()}
         log(f"{name}: peak {r.peak_force:.1f} N (Hiramatsu-Oka {target:.1f} N), sigma {r.strength / 1e6:.3f} MPa, {r.steps} steps, {r.wall_seconds:.0f} s")
         save("crush", out)
     plot(out, plt, IMAGES)
