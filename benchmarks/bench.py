@@ -1,4 +1,4 @@
-"""Speed and memory of one crush-bed step (issue 7): tet-steps per second, ms per step by stage,
+"""Speed and memory of one crush-bed step: tet-steps per second, ms per step by stage,
 device memory per block.
 
 A bed of ``--grains`` spheres of ``--diameter`` m meshed at ``--mesh-size`` m is deposited into a

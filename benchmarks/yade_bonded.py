@@ -1,4 +1,4 @@
-"""YADE reference for benchmarks/bench.py (issue 7): element-steps per second of a bonded bed.
+"""YADE reference for benchmarks/bench.py: element-steps per second of a bonded bed.
 
 A simple cubic lattice of N touching concrete-like spheres (radius R m), every touching pair glued
 by a CohFrictMat cohesive bond (normal, shear and moment stiffness, breakable), resting on a fixed

@@ -22,7 +22,7 @@ class Material:
       ``restitution`` in (0, 1] of the contacts.
     - ``contact_stiffness`` kn in Pa/m (None: ``0.1 young / h`` with ``h`` the mean beam length: a
       tenth of the stiffness of a layer of the material one block thick, which keeps overlaps below
-      0.1% of the block size in the seed's impacts while the time step stays set by the beams),
+      0.1% of the block size in the impacts of Liu et al. (2019) while the time step stays set by the beams),
       ``shear_stiffness_ratio`` ks/kn (None: 1 / (2 (1 + poisson))).
     - ``beam_damping`` damping ratio of each beam's axial mode (stiffness-proportional damping).
     - ``shear_coefficient`` Timoshenko kappa of the circular beam section.

@@ -207,7 +207,7 @@ def conjugate_gradient(apply, b, precondition, rtol=1e-9, max_iterations=20000):
     """Preconditioned CG for ``A x = b`` (A symmetric positive (semi)definite, consistent ``b``).
 
     Returns ``(x, iterations, relative residual)``; raises GranwarpError when it does not converge."""
-    def dot(a, c):  # einsum, not BLAS: BLAS threads thrash on a shared few-core machine
+    def dot(a, c):  # einsum, not BLAS: BLAS threads thrash on a few-core CPU
         return float(np.einsum("i,i->", a, c))
 
     x = np.zeros_like(b)

@@ -37,7 +37,7 @@ class Contacts:
     def __init__(self, model, max_candidates: int = 4, skin: float | None = None):
         self.model = model
         # blocks of one fragment do not contact each other, except across a broken beam (see
-        # granwarp.kernels.broad_phase): DESIGN's vertex-neighbour rule set off breakage cascades
+        # granwarp.kernels.broad_phase): the vertex-neighbour rule (mode 1) set off breakage cascades
         self.broad = BroadPhase(model, max_candidates=max_candidates, skin=skin, exclude_vertex_neighbours=3)
         self.stats = wp.zeros(2, dtype=float, device=model.device)
         self.active_count = wp.zeros(1, dtype=wp.int32, device=model.device)

@@ -1,4 +1,4 @@
-"""Fragments of broken grains and their sieve analysis (the seed paper's Algorithm 6).
+"""Fragments of broken grains and their sieve analysis (Liu et al. (2019), Algorithm 6).
 
 A grain is meshed into tetrahedral rigid blocks glued by beams (one beam per pair of
 tets that share a face). When beams break, a grain falls apart into *fragments*: the
@@ -53,7 +53,7 @@ __all__ = [
     "sieve_summary",
 ]
 
-#: The seed paper's sieve series, in mm (square apertures).
+#: The sieve series of Liu et al. (2019), in mm (square apertures).
 DEFAULT_APERTURES_MM = np.array(
     [1.0, 1.7, 2.5, 3.1, 5.0, 7.1, 10.0, 16.0, 20.0, 25.0, 35.5, 40.0, 45.0]
 )

@@ -1,6 +1,6 @@
 """Containers and packings: the box's wall planes, and grains deposited under gravity.
 
-A deposit drops rigid spheres into the container (seed paper, section 4.1.1): they start on a loose
+A deposit drops rigid spheres into the container (Liu et al. (2019), section 4.1.1): they start on a loose
 lattice above the base with a random jitter and fall under gravity until their kinetic energy is
 below ``settle_energy`` times the bed's weight times the mean diameter. The result is reproducible
 from the seed (same device, same Warp version).

@@ -55,7 +55,7 @@ class Progress:
         self._drawn = 0
 
     def start(self, step: int):
-        """Mark the start of stepping at ``step`` (for the rate and the time left of this session)."""
+        """Mark the start of stepping at ``step`` (for the rate and the time left of this run)."""
         self._t0 = time.perf_counter()
         self._step0 = step
         self._f0 = self.fraction()

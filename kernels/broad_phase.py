@@ -16,7 +16,7 @@ A pair ``(i, j)``, ``j > i``, is a candidate when
   ``skin / 2`` on every side, overlap (closed intervals on all three axes); and
 - it is not excluded (:func:`pair_excluded`): (a) an intact beam joins ``i`` and ``j``; and, by the
   ``exclude_vertex_neighbours`` mode, (b1) ``i`` and ``j`` belong to the same grain, share a rest-mesh
-  vertex and every beam of both is intact (DESIGN.md's rule), (b2) they share a rest-mesh vertex
+  vertex and every beam of both is intact (the vertex-neighbour rule), (b2) they share a rest-mesh vertex
   (always), or (f) they lie in the same fragment (connected over intact beams, labelled at the build
   by :func:`launch_fragment_labels`) and are not the two sides of a broken beam. Mode (f) is the one
   the simulation uses: inside a fragment the beams carry the load, and rigid tets of a deforming

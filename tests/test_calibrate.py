@@ -80,12 +80,12 @@ def test_compression_is_linear_in_the_beam_modulus(cube):
 
 
 def test_timoshenko_lattice_has_positive_poisson(cube):
-    """Check the micro-macro relations of DESIGN.md: Euler-Bernoulli-like beams (G = 5 E) make the
+    """Check the micro-macro relations of the tet lattice: Euler-Bernoulli-like beams (G = 5 E) make the
     tet lattice auxetic, Timoshenko beams of nu_beam = 0.2 give E_macro near 0.5 E_beam and nu near 0.2."""
     eb = compression_test(cube, 30.0e9, -0.9)
     tim = compression_test(cube, 30.0e9, 0.2)
     assert eb.poisson < 0.0
-    # DESIGN: E_macro ~ 0.55 E_beam, nu ~ 0.19; a 6-cell cube has ~60 interior blocks, so the fit
+    # expected E_macro ~ 0.55 E_beam, nu ~ 0.19 (docs/physics.md, Calibration); a 6-cell cube has ~60 interior blocks, so the fit
     # carries a few percent of mesh noise: 20% on E, 0.05 on nu
     np.testing.assert_allclose(tim.young / 30.0e9, 0.55, rtol=0.2)
     np.testing.assert_allclose(tim.poisson, 0.19, atol=0.05)

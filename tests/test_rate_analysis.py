@@ -1,5 +1,5 @@
 """The statistics of the crush12 rate study (validation/crush12_rate.py): band means and the standard
-error of a change of seed means, which the issue-4 verdict in docs/crush12.md rests on."""
+error of a change of seed means, which the rate verdict in docs/crush12.md rests on."""
 
 import sys
 from pathlib import Path

@@ -1,6 +1,6 @@
 """The reduced breakable crush the energy-budget and dt-convergence studies run.
 
-Two 4 cm concrete spheres of 12 mm tets (about 200 blocks each) side by side in a box, settled, the
+Two 4 cm concrete spheres of 12 mm tets (129 blocks each) side by side in a box, settled, the
 plate closing at 0.1 m/s to 2 mm (5% of the diameter) with mass scaling 100 and local damping 0.3:
 the config of tests/test_crush.py with breakable beams and a stop displacement instead of a stop
 force. Runs go to validation/results/runs/NAME (ignored by git) and are reused when the config there

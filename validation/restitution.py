@@ -4,7 +4,7 @@ A 4 cm sphere (1 cm and 1.2 cm tets, three random orientations each) arrives at 
 concrete floor (``kn = 0.1 E / h``), no gravity; rebound/arrival speed of its centre of mass and
 of its contact point (``ImpactResult.contact_restitution``: a faceted sphere lands on a vertex off
 the centre line, so part of the rebound goes into spin) for e_in = 0.2, 0.4, 0.6, 0.8, 1.0, next to one regular tet landing flat (the law on one block) and the
-previous law's sphere (block-mass dashpot, from docs/validation.md before this change). Then two
+earlier law's sphere (the block-mass dashpot, from docs/validation.md). Then two
 such spheres (1.2 cm tets) colliding head-on at 1 m/s relative, frictionless: restitution of the
 normal relative velocity at the contact point, from the impulse and the spins (``--no-pairs`` skips).
 
@@ -24,7 +24,7 @@ MESHES = (0.01, 0.012)
 SEEDS = (0, 1, 2)
 PAIR_SEEDS = (1, 2, 3, 5)
 PAIR_INPUTS = (0.2, 0.6, 1.0)
-#: the block-mass dashpot (before this change), 1 cm tets, seed 0, dt_safety 0.3 (docs/validation.md)
+#: the earlier block-mass dashpot, 1 cm tets, seed 0, dt_safety 0.3 (docs/validation.md)
 BEFORE = {0.2: 0.8512, 0.4: 0.8932, 0.6: 0.9235, 0.8: 0.9472, 1.0: 0.9666}
 DT_SAFETY = 0.6  # the same rebound to 1e-4 as at the default 0.3 (1.2 cm tets, e = 0.2 .. 1)
 
