@@ -57,6 +57,7 @@ from . import geometry
 from .builder import beam_local_stiffness
 from .errors import ConfigError, GranwarpError, MeshError
 from .mesh import TetMesh, default_cache_dir
+from .output import strict_json
 
 #: bump when the calibration recipe changes, so stale cached results are not reused
 CALIBRATION_REVISION = 2
@@ -385,7 +386,7 @@ def _write_json(path: Path, key: str, result: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "w") as f:
-            json.dump({"key": key, "result": result}, f, indent=1)
+            f.write(strict_json({"key": key, "result": result}, indent=1))  # NaN / inf as null
         os.replace(tmp, path)
     except OSError as exc:
         warnings.warn(f"could not write calibration cache {path} ({exc})", stacklevel=3)

@@ -422,15 +422,31 @@ def apply_overrides(raw: dict, overrides) -> dict:
     return raw
 
 
+def _decode_toml(path, data: bytes) -> str:
+    """The text of a TOML file (UTF-8, as TOML requires); anything else raises a one-line ConfigError
+    naming the line and byte (a Latin-1 accent in a comment, say)."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(
+            f"{path}: line {line} is not UTF-8 text (byte 0x{data[exc.start]:02x}); TOML files must be UTF-8: "
+            "save the file as UTF-8 (or remove the accented character)"
+        ) from None
+
+
 def load_config(path, overrides=None) -> dict:
     """Read a TOML file, apply ``--set`` style overrides, validate; return the resolved dict."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path} is a folder: give the TOML file") from None
     except OSError as exc:
         raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+    text = _decode_toml(path, data)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

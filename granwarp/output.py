@@ -2,35 +2,89 @@
 
 Every file except ``history.csv`` is written to a temporary file in the same folder and renamed
 into place, so a reader never sees a half-written file. ``history.csv`` is appended one flushed row
-at a time; a hard kill loses at most the row being written.
+at a time; a hard kill loses at most the row being written. A failed write (a full disk) raises an
+``OSError`` that names the file meant (:func:`naming_errors`, :func:`describe_os_error`). JSON is
+strict: NaN and infinities are written as ``null``.
+
+:func:`check_run_folder` and :func:`clear_run_outputs` guard ``granwarp run --out``: a folder that
+holds a run is not written over unless asked, and then only the run's own outputs are removed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import json
+import math
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .errors import GranwarpError
+
+#: files ``granwarp run`` writes at the top of its ``--out`` folder; a folder holding one of them (or
+#: :data:`RUN_FOLDERS`) holds a run
+RUN_FILES = (
+    "config.toml",
+    "history.csv",
+    "summary.json",
+    "checkpoint.npz",
+    "frames.pvd",
+    "fragments.csv",
+    "sieve.csv",
+    "sieve.png",
+    "load_displacement.png",
+)
+#: folders ``granwarp run`` writes in its ``--out`` folder
+RUN_FOLDERS = ("frames",)
+#: folders of the commands that read a run (``granwarp render``, ``granwarp sieve``), glob patterns
+DERIVED_FOLDERS = ("render", "sieve_frame_*")
+
+
+@contextlib.contextmanager
+def naming_errors(path):
+    """Re-raise an ``OSError`` inside the block as one whose ``filename`` is ``path`` (a failed
+    ``write()`` or ``fsync()`` names no file, and a temporary file's name is not the one meant)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno is None:
+            raise OSError(errno.EIO, str(exc) or type(exc).__name__, str(path)) from exc
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+
+
+def describe_os_error(exc: OSError) -> str | None:
+    """One line for a failed file operation, or ``None`` when ``exc`` is not about a file (a bug to
+    report with its traceback). A full disk or quota always gets its line."""
+    name = exc.filename
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        where = f"cannot write {name}" if name else "cannot write the outputs"
+        return f"{where}: the disk is full ({exc.strerror}); free some space or write elsewhere"
+    if name is None:
+        return None
+    return f"{name}: {exc.strerror or exc}"
+
 
 def atomic_write_bytes(path, data: bytes):
     """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with naming_errors(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
 
 def have_matplotlib() -> bool:
@@ -57,6 +111,8 @@ def atomic_write_text(path, text: str):
 
 
 def _jsonable(v):
+    """``v`` with numpy values made plain Python and NaN / +-inf made ``None`` (strict JSON has no
+    NaN or Infinity; ``json.dumps`` would write the bare words, which strict readers reject)."""
     if isinstance(v, dict):
         return {k: _jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -64,12 +120,21 @@ def _jsonable(v):
     if isinstance(v, np.ndarray):
         return _jsonable(v.tolist())
     if isinstance(v, np.generic):
-        return v.item()
+        return _jsonable(v.item())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
     return v
 
 
+def strict_json(data, indent=2, default=None) -> str:
+    """``data`` as strict JSON text (NaN and infinities as ``null``, numpy values as plain ones);
+    ``default`` as in ``json.dumps``, for other objects."""
+    return json.dumps(_jsonable(data), indent=indent, allow_nan=False, default=default)
+
+
 def write_json(path, data: dict):
-    atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
+    """Write ``data`` to ``path`` atomically as strict JSON (:func:`strict_json`)."""
+    atomic_write_text(path, strict_json(data) + "\n")
 
 
 class HistoryWriter:
@@ -79,21 +144,27 @@ class HistoryWriter:
         self.path = Path(path)
         self.columns = list(columns)
         exists = append and self.path.exists()
-        self._file = open(self.path, "a" if exists else "w", newline="")
-        self._writer = csv.writer(self._file)
-        if not exists:
-            self._writer.writerow(self.columns)
-            self._file.flush()
+        with naming_errors(self.path):
+            self._file = open(self.path, "a" if exists else "w", newline="")
+            self._writer = csv.writer(self._file)
+            if not exists:
+                self._writer.writerow(self.columns)
+                self._file.flush()
 
     def write(self, row: dict):
-        self._writer.writerow([_fmt(row.get(c, "")) for c in self.columns])
-        self._file.flush()
+        with naming_errors(self.path):
+            self._writer.writerow([_fmt(row.get(c, "")) for c in self.columns])
+            self._file.flush()
 
     def close(self):
         if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            try:
+                with naming_errors(self.path):
+                    self._file.flush()
+                    os.fsync(self._file.fileno())
+            finally:
+                with contextlib.suppress(OSError):  # the buffer could not be written: already reported
+                    self._file.close()
 
 
 def _fmt(v):
@@ -134,15 +205,35 @@ def write_frame(path, block_vertices, cell_data: dict, beam_lines=None, line_poi
             data[k].append(np.zeros((len(beam_lines),) + v.shape[1:], dtype=v.dtype))
     mesh = meshio.Mesh(points.astype(np.float64), cells, cell_data=data)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".vtu", dir=path.parent)
-    os.close(fd)
+    with naming_errors(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".vtu", dir=path.parent)
+        os.close(fd)
+        try:
+            meshio.write(tmp, mesh, file_format="vtu")
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+
+def read_vtu(path):
+    """Read a VTU file with meshio; a missing, truncated or damaged file raises :class:`GranwarpError`
+    (one line). ``meshio.read`` would print ``Error: ...`` and exit the process on a damaged file, so
+    meshio's VTU reader is called directly."""
+    import meshio
+    import meshio.vtu
+
+    path = Path(path)
+    if not path.is_file():
+        raise GranwarpError(f"frame file not found: {path}")
     try:
-        meshio.write(tmp, mesh, file_format="vtu")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        return meshio.vtu.read(str(path))
+    except Exception as exc:  # noqa: BLE001 (meshio and the XML parser raise many kinds on a damaged file)
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise GranwarpError(
+            f"cannot read frame {path}: truncated or damaged VTU file ({why}); rerun the run, or pick another --frame"
+        ) from None
 
 
 def write_pvd(path, entries):
@@ -152,3 +243,101 @@ def write_pvd(path, entries):
         lines.append(f'    <DataSet timestep="{t:.9g}" part="0" file="{name}"/>')
     lines += ["  </Collection>", "</VTKFile>", ""]
     atomic_write_text(path, "\n".join(lines))
+
+
+# ----------------------------------------------------------------------------- the --out folder of a run
+def run_outputs(folder) -> list[Path]:
+    """The entries of ``folder`` that a run (:data:`RUN_FILES`, :data:`RUN_FOLDERS`), a reader of a run
+    (:data:`DERIVED_FOLDERS`) or an interrupted atomic write (``.NAME.*.tmp``) left there; sorted."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = set()
+    for name in RUN_FILES + RUN_FOLDERS:
+        p = folder / name
+        if p.exists() or p.is_symlink():
+            found.add(p)
+    for pattern in DERIVED_FOLDERS:
+        found.update(p for p in folder.glob(pattern) if p.is_dir() and not p.is_symlink())
+    stems = tuple(f".{n}." for n in RUN_FILES) + tuple(f".{n.rsplit('.', 1)[0]}." for n in RUN_FILES) + (".granwarp-probe.",)
+    found.update(p for p in folder.glob(".*.tmp*") if p.is_file() and p.name.startswith(stems))
+    return sorted(found)
+
+
+def holds_run(folder) -> list[str]:
+    """Names of the run files and folders in ``folder`` (empty when it holds no run)."""
+    folder = Path(folder)
+    return [n for n in RUN_FILES + RUN_FOLDERS if (folder / n).exists() or (folder / n).is_symlink()]
+
+
+def check_run_folder(out, overwrite=False, keep=(), option="--out") -> Path:
+    """Make sure ``out`` can take a new run, before anything is meshed or built; return it as a Path.
+
+    Creates ``out`` (and its parents) when missing and writes a probe file in it. Raises
+    :class:`GranwarpError` (one line) when ``out`` is a file, cannot be created or written, or already
+    holds a run (:func:`holds_run`) and ``overwrite`` is false. An existing empty folder, or one that
+    holds no run, is fine. With ``overwrite``, ``out`` must hold nothing but run outputs
+    (:func:`run_outputs`) and none of them may be a path in ``keep`` (the config being run); nothing
+    is removed here: call :func:`clear_run_outputs` once the new model is built (a config or mesh
+    mistake then leaves the old run whole).
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise GranwarpError(f"{option} {out} is a file, not a folder: choose a folder for the run's outputs")
+    found = holds_run(out)
+    if found and not overwrite:
+        raise GranwarpError(
+            f"{option} {out} already holds a run ({', '.join(found[:3])}{', ...' if len(found) > 3 else ''}): "
+            "pass --overwrite to replace it, "
+            f"or continue it with: granwarp run --resume {out}"
+        )
+    if found:
+        ours = set(run_outputs(out))
+        other = sorted(p.name for p in out.iterdir() if p not in ours)
+        if other:
+            more = f" and {len(other) - 3} more" if len(other) > 3 else ""
+            raise GranwarpError(
+                f"--overwrite: {option} {out} does not look like a run folder, it also holds "
+                f"{', '.join(other[:3])}{more}; move those away or choose another folder"
+            )
+        for path in keep:
+            p = Path(path).resolve()
+            if any(p == q.resolve() or q.resolve() in p.parents for q in ours):
+                raise GranwarpError(f"--overwrite would delete {path}, which this run reads: copy it out of {out} first")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".granwarp-probe.", suffix=".tmp", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        why = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else (exc.strerror or str(exc))
+        raise GranwarpError(f"{option} {out} cannot be written ({why}): choose a writable folder") from None
+    return out
+
+
+def clear_run_outputs(out) -> list[Path]:
+    """Remove the outputs of an earlier run from ``out`` (:func:`run_outputs`), for
+    ``granwarp run --overwrite``; returns what was removed. Other files are left alone; a symbolic
+    link is removed as a link, never followed, so nothing outside ``out`` is deleted."""
+    out = Path(out)
+    removed = []
+    for p in run_outputs(out):
+        with naming_errors(p):
+            if p.is_symlink() or not p.is_dir():
+                p.unlink()
+            else:
+                shutil.rmtree(p)
+        removed.append(p)
+    return removed
+
+
+def refuse_run_file(path, run_dir, option="--out") -> Path:
+    """Raise :class:`GranwarpError` when writing ``path`` would replace a file the run in ``run_dir``
+    wrote (:data:`RUN_FILES` at its top, anything in ``frames/``); return ``path`` as a Path."""
+    path = Path(path)
+    target, run = path.resolve(), Path(run_dir).resolve()
+    if (target.parent == run and target.name in RUN_FILES) or run / "frames" in target.parents:
+        raise GranwarpError(
+            f"{option} {path} would replace the run's own {target.relative_to(run)}: choose another file or folder"
+        )
+    return path

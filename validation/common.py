@@ -1,8 +1,9 @@
 """Shared helpers of the validation scripts: where results go, quiet Warp, JSON output."""
 
-import json
 import sys
 from pathlib import Path
+
+from granwarp.output import strict_json
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "validation" / "results"
@@ -24,7 +25,7 @@ def setup():
 
 def save(name, data):
     path = RESULTS / f"{name}.json"
-    path.write_text(json.dumps(data, indent=1, default=float))
+    path.write_text(strict_json(data, indent=1, default=float))  # NaN / inf as null
     print(f"wrote {path}", file=sys.stderr)
 
 

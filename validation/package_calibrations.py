@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from granwarp.calibrate import CALIBRATION_REVISION, PACKAGED_CALIBRATIONS, _packaged_key
+from granwarp.output import strict_json
 
 
 def main(argv=None) -> int:
@@ -40,7 +41,7 @@ def main(argv=None) -> int:
         by_key[_packaged_key(kind, key)] = entry
         print(f"add {kind} mesh_size {key['mesh_size']:g} m from {name}")
     table["entries"] = sorted(by_key.values(), key=lambda e: (e["kind"], json.dumps(e["params"], sort_keys=True)))
-    PACKAGED_CALIBRATIONS.write_text(json.dumps(table, indent=1) + "\n")
+    PACKAGED_CALIBRATIONS.write_text(strict_json(table, indent=1) + "\n")
     print(f"wrote {PACKAGED_CALIBRATIONS} ({len(table['entries'])} entries)")
     return 0
 
