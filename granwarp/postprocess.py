@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import ConfigError, GranwarpError
 from .geometry import tet_volume
-from .output import have_matplotlib
+from .output import have_matplotlib, read_vtu, refuse_run_file
 from .fragments import (
     DEFAULT_APERTURES_MM,
     SIEVE_RULES,
@@ -352,15 +352,8 @@ def read_frame(path):
     4N point offset removed (line points are the block centroids, appended after the
     4N tet points).
     """
-    import meshio
-
     path = Path(path)
-    if not path.is_file():
-        raise GranwarpError(f"frame file not found: {path}")
-    try:
-        mesh = meshio.read(path)
-    except Exception as exc:  # meshio raises many kinds on a corrupt file
-        raise GranwarpError(f"cannot read frame {path}: {exc}") from None
+    mesh = read_vtu(path)
     points = np.asarray(mesh.points, dtype=np.float64)
     tets, lines, grain = [], [], []
     grain_data = mesh.cell_data.get("grain")
@@ -394,6 +387,8 @@ def _read_config(run_dir: Path) -> dict:
         raise GranwarpError(f"{run_dir} is not a granwarp run folder: config.toml not found") from None
     except (tomllib.TOMLDecodeError, OSError) as exc:
         raise GranwarpError(f"cannot read {path}: {exc}") from None
+    except UnicodeDecodeError:
+        raise GranwarpError(f"cannot read {path}: not UTF-8 text (TOML files must be UTF-8)") from None
 
 
 def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermediate", out_dir=None) -> dict:
@@ -407,7 +402,8 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
         the end); ``None``: the last one.
     layers, apertures_mm, rule: as in :func:`analyze_fragments`.
     out_dir: where to write ``fragments.csv``, ``sieve.csv``, ``sieve.png`` (default
-        ``run_dir``, overwriting the end-of-run analysis there).
+        ``run_dir/sieve_frame_N`` with N the frame's index: the run's own end-of-run analysis is
+        never replaced; an ``out_dir`` that is ``run_dir`` itself is refused).
 
     The density is ``[material] density`` of ``config.toml``; the initial grain centers
     (layers) and d0 come from the first frame listed when its file exists, else from the
@@ -440,6 +436,14 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
             f"indices 0..{len(entries) - 1} (or -{len(entries)}..-1)"
         )
     index = int(index) % len(entries)
+    out_dir = sieve_out_dir(run_dir, index) if out_dir is None else Path(out_dir)
+    if out_dir.resolve() == run_dir.resolve():
+        raise GranwarpError(
+            f"--out {out_dir} is the run folder: the sieve would replace the run's own {', '.join(OUTPUT_FILES)}; "
+            f"leave out --out (writes {sieve_out_dir(run_dir, index)}) or choose another folder"
+        )
+    for f in OUTPUT_FILES:
+        refuse_run_file(out_dir / f, run_dir)
     t, name = entries[index]
     verts, grain, beams = read_frame(run_dir / name)
 
@@ -462,7 +466,7 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
         density,
         beams,
         np.ones(len(beams), dtype=bool),
-        run_dir if out_dir is None else out_dir,
+        out_dir,
         layers=nlayers,
         apertures_mm=apertures_mm,
         rule=rule,
@@ -470,6 +474,12 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
     )
     summary.update({"frame": index, "frame_file": name, "frame_time": t if np.isfinite(t) else None})
     return summary
+
+
+def sieve_out_dir(run_dir, index: int) -> Path:
+    """Default folder of ``granwarp sieve DIR --frame N``: ``DIR/sieve_frame_N`` (N >= 0, the index in
+    ``frames.pvd``), apart from the run's own ``sieve.csv`` and ``sieve.png``."""
+    return Path(run_dir) / f"sieve_frame_{int(index)}"
 
 
 # ----------------------------------------------------------------------------------
@@ -513,7 +523,8 @@ def add_sieve_parser(subparsers):
                    help="square apertures in mm (default: " + ",".join(f"{a:g}" for a in DEFAULT_APERTURES_MM) + ")")
     p.add_argument("--rule", default="intermediate", metavar="RULE",
                    help="sieve rule: " + ", ".join(sorted(SIEVE_RULES)) + " (default intermediate: passes when I <= a)")
-    p.add_argument("--out", default=None, metavar="DIR", help="folder for the outputs (default: the run folder)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="folder for the outputs (default: DIR/sieve_frame_N; never the run folder itself)")
     p.set_defaults(func=cmd_sieve)
     return p
 
@@ -530,8 +541,9 @@ def cmd_sieve(args) -> int:
     run_dir = Path(args.dir)
     if not run_dir.is_dir():
         raise GranwarpError(f"DIR: run folder not found: {run_dir}")
-    out = Path(args.out) if args.out else run_dir
-    s = sieve_frame(run_dir, frame=args.frame, layers=args.layers, apertures_mm=apertures, rule=args.rule, out_dir=out)
+    s = sieve_frame(run_dir, frame=args.frame, layers=args.layers, apertures_mm=apertures, rule=args.rule,
+                    out_dir=args.out)
+    out = Path(args.out) if args.out else sieve_out_dir(run_dir, s["frame"])
     t10 = s.get("t10")
     t10_text = f"t10 = {t10:.1f}%" if t10 is not None else "t10 = n/a"
     t = s["frame_time"]

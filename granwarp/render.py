@@ -30,6 +30,7 @@ import numpy as np
 import tomllib
 
 from .errors import GranwarpError
+from .output import read_vtu, refuse_run_file
 
 COLORS = ("grain", "fragment", "damage", "velocity")
 #: name -> (azimuth, elevation) in degrees; the camera looks at the bed from that direction
@@ -47,15 +48,8 @@ def read_frame_fields(path):
     Returns ``(verts (N,4,3) m, fields, beams (M,2))``: ``fields`` maps each cell field name to its
     (N,...) tet values; ``beams`` are the intact beams as block index pairs.
     """
-    import meshio
-
     path = Path(path)
-    if not path.is_file():
-        raise GranwarpError(f"frame file not found: {path}")
-    try:
-        mesh = meshio.read(path)
-    except Exception as exc:  # noqa: BLE001 (meshio raises many kinds on a corrupt file)
-        raise GranwarpError(f"cannot read frame {path}: {exc}") from None
+    mesh = read_vtu(path)
     points = np.asarray(mesh.points, dtype=np.float64)
     tets, lines, fields = [], [], {}
     for k, block in enumerate(mesh.cells):
@@ -169,7 +163,7 @@ def _walls(run_dir: Path):
     try:
         with open(run_dir / "config.toml", "rb") as f:
             cfg = tomllib.load(f)
-    except (OSError, tomllib.TOMLDecodeError):
+    except (OSError, ValueError):  # unreadable, not TOML or not UTF-8: no walls drawn
         return []
     walls = []
     for w in cfg.get("walls", []) or []:
@@ -215,7 +209,8 @@ def render_frame(
         run_dir: a run folder (``frames.pvd``, ``frames/*.vtu``, ``config.toml``).
         frame: index into ``frames.pvd`` (negative from the end; default the last).
         color: one of :data:`COLORS`. beams: overlay the intact beams. view: one of :data:`VIEWS`.
-        out: PNG path, or a folder for ``frame_NNNNN_COLOR.png`` (default ``run_dir/render``).
+        out: PNG path, or a folder for ``frame_NNNNN_COLOR.png`` (default ``run_dir/render``); a file
+            the run wrote, or a path in its ``frames/``, is refused.
         size: (width, height) in pixels.
         box: ``(lo (3,), hi (3,))`` world box (m) the walls are drawn under (default: this frame's blocks).
         extent: ``(x0, x1, y0, y1)`` view-plane box (m) to frame (default: this frame's blocks).
@@ -384,8 +379,8 @@ def _out_path(run_dir, out, index, color):
         return run_dir / "render" / name
     out = Path(out)
     if out.suffix.lower() == ".png":
-        return out
-    return out / name
+        return refuse_run_file(out, run_dir)
+    return refuse_run_file(out / name, run_dir)
 
 
 def render_run(run_dir, color="grain", beams=False, view="iso", out=None, size=(1200, 900), fps=8, log=None):
@@ -397,6 +392,7 @@ def render_run(run_dir, color="grain", beams=False, view="iso", out=None, size=(
     folder = Path(out) if out is not None else run_dir / "render" / color
     if folder.suffix.lower() == ".png":
         raise GranwarpError(f"--all writes a sequence: --out must be a folder, not {folder}")
+    refuse_run_file(folder / f"{color}.mp4", run_dir)
     entries = _pvd_entries(run_dir)
     lo, hi, vmax = np.full(3, np.inf), np.full(3, -np.inf), 0.0
     ext = [np.inf, -np.inf, np.inf, -np.inf]
@@ -427,6 +423,8 @@ def render_run(run_dir, color="grain", beams=False, view="iso", out=None, size=(
             if log:
                 log(f"granwarp: ffmpeg failed ({done.stderr.strip().splitlines()[-1] if done.stderr.strip() else done.returncode}); images kept")
             video = None
+    elif paths and log:
+        log("granwarp: MP4 skipped: ffmpeg is not on PATH (the PNG frames are written)")
     return paths, video
 
 

@@ -216,9 +216,9 @@ def test_sieve_frame_reproduces_analyze_fragments(tmp_path):
     assert s.pop("frame") == 1 and s.pop("frame_file") == "frames/frame_00001.vtu"
     assert s.pop("frame_time") == pytest.approx(1e-3)
     assert s == ref
-    for name in ("fragments.csv", "sieve.csv"):
-        assert (run / name).read_text() == (ref_dir / name).read_text()
-    assert (run / "sieve.png").is_file()
+    for name in ("fragments.csv", "sieve.csv"):  # the default folder is DIR/sieve_frame_N
+        assert (run / "sieve_frame_1" / name).read_text() == (ref_dir / name).read_text()
+    assert (run / "sieve_frame_1" / "sieve.png").is_file()
     # frame -1 is the last one; frame 0 is the intact pair
     assert sieve_frame(run, frame=-1, layers=2, apertures_mm=APERTURES, out_dir=tmp_path / "last")["fragment_count"] == 3
     first = sieve_frame(run, frame=0, layers=2, apertures_mm=APERTURES, out_dir=tmp_path / "first")
