@@ -173,7 +173,7 @@ def _start(args, overrides):
 
     if args.resume is None:
         cfg = load_config(args.config, overrides)
-        keep = [args.config] + ([cfg["grains"]["mesh_file"]] if cfg["grains"].get("mesh_file") else [])
+        keep = [args.config] + ([cfg.grains.mesh_file] if cfg.grains.mesh_file else [])
         check_run_folder(args.out, overwrite=args.overwrite, keep=keep)  # before any meshing
     _quiet_warp(args.quiet)
     from .simulation import Simulation

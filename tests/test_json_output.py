@@ -81,10 +81,10 @@ def test_summary_json_is_strict(tmp_path):
 
 def test_calibration_cache_is_strict(tmp_path):
     """Write a calibration cache entry holding NaN; check it parses strictly."""
-    from granwarp.calibrate import _write_json
+    from granwarp.calibration.cache import write_result
 
     path = tmp_path / "calibration_x.json"
-    _write_json(path, "key", {"beam_young": 1.0e10, "scatter": float("nan")})
+    write_result(path, "key", {"beam_young": 1.0e10, "scatter": float("nan")})
     assert _strict_loads(path.read_text()) == {"key": "key", "result": {"beam_young": 1.0e10, "scatter": None}}
 
 
