@@ -1,5 +1,7 @@
 """Shared test helpers: the devices to run on and small models (imported by the test files)."""
 
+from pathlib import Path
+
 import numpy as np
 import warp as wp
 
@@ -9,36 +11,9 @@ if hasattr(wp, "LOG_ERROR"):
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
-#: a reduced crush: two coarse 4 cm grains side by side in a box, a plate at 0.05 m/s stopping at 1 kN,
-#: unbreakable beams (tests of the rig override what they need)
-CRUSH = """
-[simulation]
-duration = 0.1
-mass_scaling = 100.0
-damping = 0.3
-output_interval = 2.0e-4
-[material]
-unbreakable = true
-[grains]
-diameter = 0.04
-mesh_size = 0.012
-settle = true
-centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
-[container]
-lower = [0.0, 0.0, 0.0]
-upper = [0.0802, 0.0402, 0.2]
-friction = 0.3
-[plate]
-velocity = 0.05
-stop_force = 1000.0
-friction = 0.3
-[[measuring_points]]
-name = "left"
-center = [0.02, 0.02, 0.0]
-radius = 0.012
-[output]
-frames = 0
-"""
+#: the reduced crush (validation/reduced_crush.toml): two coarse 4 cm grains side by side in a box, a
+#: plate at 0.05 m/s stopping at 1 kN, unbreakable beams (tests of the rig override what they need)
+CRUSH = (Path(__file__).resolve().parents[1] / "validation" / "reduced_crush.toml").read_text()
 
 
 def bipyramid(side=0.004, height=0.004):

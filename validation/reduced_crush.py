@@ -1,42 +1,28 @@
 """The reduced breakable crush the energy-budget and dt-convergence studies run.
 
 Two 4 cm concrete spheres of 12 mm tets (129 blocks each) side by side in a box, settled, the
-plate closing at 0.1 m/s to 2 mm (5% of the diameter) with mass scaling 100 and local damping 0.3:
-the config of tests/test_crush.py with breakable beams and a stop displacement instead of a stop
-force. Runs go to validation/results/runs/NAME (ignored by git) and are reused when the config there
+plate closing at 0.05 m/s to 2 mm (5% of the diameter) with mass scaling 100 and local damping 0.3:
+validation/reduced_crush.toml (the tests' reduced crush) with breakable beams and a stop displacement
+instead of a stop force. Runs go to validation/results/runs/NAME (ignored by git) and are reused when the config there
 is the same.
 """
 
 import json
-import textwrap
+from pathlib import Path
 
 from common import RESULTS, log
 
-CONFIG = """
-[simulation]
-device = "cpu"
-duration = 1.0
-mass_scaling = 100.0
-damping = 0.3
-output_interval = 1.0e-5
-[material]
-unbreakable = false
-[grains]
-diameter = 0.04
-mesh_size = 0.012
-settle = true
-centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]
-[container]
-lower = [0.0, 0.0, 0.0]
-upper = [0.0802, 0.0402, 0.2]
-friction = 0.3
-[plate]
-velocity = 0.05
-stop_displacement = 2.0e-3
-friction = 0.3
-[output]
-frames = 0
-"""
+#: the shared reduced crush, with breakable beams and a stop displacement instead of a stop force
+BASE = Path(__file__).with_name("reduced_crush.toml").read_text()
+assert "stop_force = 1000.0\n" in BASE
+CONFIG = BASE.replace("stop_force = 1000.0\n", "")
+STUDY = [
+    'simulation.device="cpu"',
+    "simulation.duration=1.0",
+    "simulation.output_interval=1.0e-5",
+    "material.unbreakable=false",
+    "plate.stop_displacement=2.0e-3",
+]
 
 
 def run(name, overrides=()):
@@ -47,8 +33,8 @@ def run(name, overrides=()):
     folder = RESULTS / "runs" / name
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "input.toml"
-    path.write_text(textwrap.dedent(CONFIG))
-    cfg = gw.load_config(path, overrides=list(overrides))
+    path.write_text(CONFIG)
+    cfg = gw.load_config(path, overrides=STUDY + list(overrides))
     text = config_mod.dumps(cfg)
     out = folder / "out"
     if (out / "summary.json").is_file() and (out / "config.toml").is_file() and (out / "config.toml").read_text() == text:
