@@ -179,18 +179,7 @@ class BroadPhase:
         model = self.model
         intact = state.beam_intact if beam_intact is None else beam_intact
         self.max_extent.zero_()
-        kbp.launch_block_bounds(
-            model,
-            state,
-            0.5 * self.skin,
-            self.block_lower,
-            self.block_upper,
-            self.block_center,
-            self.block_extent,
-            self.max_extent,
-            self.build_displacement,
-            self.build_orientation,
-        )
+        kbp.launch_block_bounds(model, state, self)
         self.grid.build(self.block_center, self.cell_size)
         if model.beam_count:
             wp.copy(self.build_beam_intact, intact)
@@ -211,26 +200,7 @@ class BroadPhase:
         return self.total
 
     def _launch(self, intact, mode):
-        kbp.launch_candidates(
-            self.model,
-            intact,
-            self.grid,
-            self.block_lower,
-            self.block_upper,
-            self.block_center,
-            self.block_extent,
-            self.max_extent,
-            self.block_vertex_ids,
-            self.block_beams,
-            self.exclude_vertex_neighbours,
-            self.block_fragment,
-            mode,
-            self.candidate_start,
-            self.candidate_block,
-            self.candidate_owner,
-            self.candidate_count,
-            self.counters,
-        )
+        kbp.launch_candidates(self.model, self, intact, mode)
 
     def rebuild(self, model, state, beam_intact=None) -> int:
         """Same as :meth:`build` (``model`` must be the model this broad phase was made for)."""
@@ -253,8 +223,8 @@ class BroadPhase:
     def launch_motion(self, state):
         """Raise ``max_motion`` to the motion bound of ``state`` since the build and flag broken beams
         (two launches, no host read: call it every step inside the captured loop)."""
-        kbp.launch_motion(self.model, state, self.build_displacement, self.build_orientation, self.watch)
-        kbp.launch_beam_change(self.model, state, self.build_beam_intact, self.watch)
+        kbp.launch_motion(self.model, state, self)
+        kbp.launch_beam_change(self.model, state, self)
 
     def read_watch(self):
         """One host read: ``(max_motion in m, beams_changed as bool)`` since the last build."""

@@ -82,9 +82,7 @@ class Contacts:
         else:
             old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
             old_work, old_spring = wp.clone(self.work), wp.clone(self.normal_spring)
-        launch_remap_history(
-            self.model, old_block, old_start, old_history, old_offset, old_work, old_spring, broad, self.history, self.offset, self.work, self.normal_spring
-        )
+        launch_remap_history(self.model, old_block, old_start, (old_history, old_offset, old_work, old_spring), self)
         return total
 
     def save(self, into=None):
@@ -114,23 +112,7 @@ class Contacts:
         friction, dashpot and the work left by opened contacts into ``state_out``; ``fragments``: the
         :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
         self.stats.zero_()
-        launch_block_contact(
-            model,
-            self.broad,
-            state_in,
-            self.history,
-            self.history,
-            self.offset,
-            self.stats,
-            state_out.energy_friction,
-            dt,
-            self.active_slot,
-            self.active_count,
-            self.work,
-            fragments,
-            self.normal_spring,
-            energy_out=state_out,
-        )
+        launch_block_contact(model, self, state_in, state_out, dt, fragments)
         self.broad.launch_motion(state_in)
 
     def held_energy(self) -> float:

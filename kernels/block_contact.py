@@ -301,23 +301,22 @@ def remap_history_kernel(
     new_spring[s] = u
 
 
-def launch_block_contact(
-    model, broad, state_in, history_in, history_out, offset, stats, energy_friction, dt, active_slot, active_count, work, fragments, normal_spring, energy_out=None
-):
-    """Contact loads of every candidate pair into ``state_in.block_force/torque``: the filter pass
-    over the capacity (slots past ``candidate_start[N]`` exit at once), then the common-plane pass over
-    the slots that may touch (``active_slot`` (capacity,) int32 and ``active_count`` (1,) int32 are
-    scratch, preallocated by the caller). No host value that changes between builds is baked in, so
-    the launches are capturable until the capacity grows. ``work`` (capacity,) float64: the spring
-    work held by each slot's contact; ``fragments``: the
-    :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``; ``normal_spring``
-    (capacity,) vec2: each slot's normal spring energy (J) and last overlap (m), updated in place;
-    ``energy_out``: the State whose ``block_energy_dashpot`` / ``block_energy_contact_loss`` bins take
-    the energy of the step (default ``state_in``)."""
+def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
+    """Contact loads of every candidate pair of ``contacts`` (a :class:`granwarp.Contacts`) into
+    ``state_in.block_force/torque``: the filter pass over the capacity (slots past
+    ``candidate_start[N]`` exit at once), then the common-plane pass over the slots that may touch
+    (``contacts.active_slot`` / ``active_count`` are its preallocated scratch). The slots' tangential
+    ``history``, ``offset``, ``work`` and ``normal_spring`` are updated in place, ``stats`` takes the
+    step's active count and deepest overlap; ``state_out`` takes the step's friction, dashpot and
+    contact-loss energy. ``fragments``: the :class:`granwarp.kernels.fragment_motion.FragmentMotion`
+    of ``state_in``. No host value that changes between builds is baked in, so the launches are
+    capturable until the capacity grows."""
+    broad = contacts.broad
     n = broad.capacity if model.block_count else 0
-    energy_out = state_in if energy_out is None else energy_out
     if n == 0:
         return
+    history, offset, work, normal_spring = contacts.history, contacts.offset, contacts.work, contacts.normal_spring
+    active_slot, active_count = contacts.active_slot, contacts.active_count
     active_count.zero_()
     wp.launch(
         contact_filter_kernel,
@@ -334,7 +333,7 @@ def launch_block_contact(
             state_in.block_orientation,
             fragments.label,
         ],
-        outputs=[history_out, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, energy_out.block_energy_contact_loss],
+        outputs=[history, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, state_out.block_energy_contact_loss],
         device=model.device,
     )
     wp.launch(
@@ -357,7 +356,7 @@ def launch_block_contact(
             state_in.block_orientation,
             state_in.block_velocity,
             state_in.block_angular_velocity,
-            history_in,
+            history,
             fragments.label,
             fragments.mass,
             fragments.center,
@@ -367,32 +366,34 @@ def launch_block_contact(
             fragments.contact_energy,
         ],
         outputs=[
-            history_out,
+            history,
             offset,
             normal_spring,
             state_in.block_force,
             state_in.block_torque,
-            stats,
-            energy_friction,
+            contacts.stats,
+            state_out.energy_friction,
             work,
-            energy_out.block_energy_dashpot,
-            energy_out.block_energy_contact_loss,
+            state_out.block_energy_dashpot,
+            state_out.block_energy_contact_loss,
         ],
         device=model.device,
     )
 
 
-def launch_remap_history(model, old_block, old_start, old_history, old_offset, old_work, old_spring, broad, new_history, new_offset, new_work, new_spring):
-    """Fill ``new_history``, ``new_offset``, ``new_work`` and ``new_spring`` (capacity,) from the previous
-    candidate list (``old_block`` and ``old_start`` (N + 1,) of the old layout, ``old_history`` /
-    ``old_offset`` / ``old_work`` / ``old_spring`` its slots)."""
+def launch_remap_history(model, old_block, old_start, old_slots, contacts):
+    """Fill the slots of ``contacts`` (a :class:`granwarp.Contacts` just rebuilt: its ``history``,
+    ``offset``, ``work`` and ``normal_spring``) from the previous candidate list: ``old_block`` and
+    ``old_start`` (N + 1,) of the old layout and ``old_slots`` its (history, offset, work,
+    normal_spring) arrays."""
+    broad = contacts.broad
     n = broad.capacity if model.block_count else 0
     if n == 0:
         return
     wp.launch(
         remap_history_kernel,
         dim=n,
-        inputs=[old_block, old_start, old_history, old_offset, old_work, old_spring, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
-        outputs=[new_history, new_offset, new_work, new_spring],
+        inputs=[old_block, old_start, *old_slots, broad.candidate_block, broad.candidate_owner, broad.candidate_start, model.block_count],
+        outputs=[contacts.history, contacts.offset, contacts.work, contacts.normal_spring],
         device=model.device,
     )

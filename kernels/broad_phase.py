@@ -348,8 +348,9 @@ def beam_change_kernel(
 
 
 # --------------------------------------------------------------------------------------- launchers
-def launch_block_bounds(model, state, half_skin, lower, upper, center, extent, max_extent, build_u, build_q):
-    """Compute the expanded boxes and the build snapshot of ``state`` (``max_extent`` must be zeroed)."""
+def launch_block_bounds(model, state, broad):
+    """Compute the boxes of ``state``'s blocks expanded by half the skin and the build snapshot into
+    ``broad`` (a :class:`granwarp.broad_phase.BroadPhase`; its ``max_extent`` must be zeroed)."""
     if model.block_count == 0:
         return
     wp.launch(
@@ -360,34 +361,25 @@ def launch_block_bounds(model, state, half_skin, lower, upper, center, extent, m
             model.block_rest_vertices,
             state.block_displacement,
             state.block_orientation,
-            float(half_skin),
+            float(0.5 * broad.skin),
         ],
-        outputs=[lower, upper, center, extent, max_extent, build_u, build_q],
+        outputs=[
+            broad.block_lower,
+            broad.block_upper,
+            broad.block_center,
+            broad.block_extent,
+            broad.max_extent,
+            broad.build_displacement,
+            broad.build_orientation,
+        ],
         device=model.device,
     )
 
 
-def launch_candidates(
-    model,
-    beam_intact,
-    grid,
-    lower,
-    upper,
-    center,
-    extent,
-    max_extent,
-    block_vertex_ids,
-    block_beams,
-    exclude_vertex_neighbours,
-    block_fragment,
-    mode,
-    candidate_start,
-    candidate_block,
-    candidate_owner,
-    candidate_count,
-    counters,
-):
-    """One pass of :func:`candidate_kernel` (``counters`` zeroed before a counting pass)."""
+def launch_candidates(model, broad, beam_intact, mode):
+    """One pass (``mode``: COUNT_PASS or FILL_PASS) of :func:`candidate_kernel` over the boxes of
+    ``broad`` (a :class:`granwarp.broad_phase.BroadPhase`, whose ``counters`` are zeroed before a
+    counting pass) with the beam flags ``beam_intact`` (B,) int32."""
     if model.block_count == 0:
         return
     wp.launch(
@@ -395,22 +387,22 @@ def launch_candidates(
         dim=model.block_count,
         inputs=[
             model.block_grain,
-            block_vertex_ids,
-            block_beams,
+            broad.block_vertex_ids,
+            broad.block_beams,
             model.beam_blocks,
             beam_intact,
-            grid.id,
-            lower,
-            upper,
-            center,
-            extent,
-            max_extent,
-            int(exclude_vertex_neighbours),
-            block_fragment,
+            broad.grid.id,
+            broad.block_lower,
+            broad.block_upper,
+            broad.block_center,
+            broad.block_extent,
+            broad.max_extent,
+            int(broad.exclude_vertex_neighbours),
+            broad.block_fragment,
             int(mode),
-            candidate_start,
+            broad.candidate_start,
         ],
-        outputs=[candidate_block, candidate_owner, candidate_count, counters],
+        outputs=[broad.candidate_block, broad.candidate_owner, broad.candidate_count, broad.counters],
         device=model.device,
     )
 
@@ -469,27 +461,27 @@ def launch_fragment_labels(model, beam_intact, label, changed):
             return
 
 
-def launch_motion(model, state, build_u, build_q, watch):
-    """Raise ``watch[0]`` to the motion bound of ``state`` since the build (capturable)."""
+def launch_motion(model, state, broad):
+    """Raise ``broad.watch[0]`` to the motion bound of ``state`` since the build (capturable)."""
     if model.block_count == 0:
         return
     wp.launch(
         motion_kernel,
         dim=model.block_count,
-        inputs=[model.block_radius, state.block_displacement, state.block_orientation, build_u, build_q],
-        outputs=[watch],
+        inputs=[model.block_radius, state.block_displacement, state.block_orientation, broad.build_displacement, broad.build_orientation],
+        outputs=[broad.watch],
         device=model.device,
     )
 
 
-def launch_beam_change(model, state, build_beam_intact, watch):
-    """Set ``watch[1]`` when a beam of ``state`` broke since the build (capturable)."""
+def launch_beam_change(model, state, broad):
+    """Set ``broad.watch[1]`` when a beam of ``state`` broke since the build (capturable)."""
     if model.beam_count == 0:
         return
     wp.launch(
         beam_change_kernel,
         dim=model.beam_count,
-        inputs=[state.beam_intact, build_beam_intact],
-        outputs=[watch],
+        inputs=[state.beam_intact, broad.build_beam_intact],
+        outputs=[broad.watch],
         device=model.device,
     )
