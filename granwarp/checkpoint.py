@@ -1,7 +1,9 @@
 """Checkpoints: the complete state of a run in one ``.npz``, for an exact continuation.
 
 ``DIR/checkpoint.npz`` is written atomically (a temporary file in ``DIR``, then ``os.replace``) every
-``output.checkpoint_interval`` s of simulated time and at the end of every run (also when the run is
+``output.checkpoint_interval`` s of simulated time, at the first history row after every
+``output.checkpoint_wall_interval`` s of wall-clock time (default 600 s, so that a run killed hard
+loses at most about ten minutes; 0 turns it off), and at the end of every run (also when the run is
 interrupted). ``granwarp run --resume DIR [--set ...]`` continues from it (:func:`resume_simulation`).
 
 What it holds (npz keys; arrays are plain numpy, no pickles):
@@ -29,7 +31,8 @@ the build pose the motion watch compares against, the watch itself and the adapt
 watch values and rebuilds the list at the same steps as a run that was never stopped. (Rebuilding
 the list on resume instead would change which pairs are candidates and when an overlapping pair
 gets its offset, so the trajectories would part.) The chunks of a run are cut at its output events;
-:meth:`Simulation.run` puts frames and checkpoints on the history-row grid and a run stops on an
+:meth:`Simulation.run` puts frames and checkpoints (those by wall-clock time too: they are taken at
+the first history row past their interval) on the history-row grid and a run stops on an
 interrupt only at the end of an accepted chunk, so a checkpoint never adds a cut that the
 uninterrupted run lacks. See README ("Long runs") for the one condition on extending a finished run.
 """
@@ -152,7 +155,8 @@ def read_checkpoint(path) -> dict:
     if not path.is_file():
         raise CheckpointError(
             f"no checkpoint at {path}: resume needs a folder written by 'granwarp run' (a run writes "
-            f"{CHECKPOINT_NAME} at the end, on Ctrl-C, and every output.checkpoint_interval)"
+            f"{CHECKPOINT_NAME} at the end, on Ctrl-C, every output.checkpoint_interval and every "
+            "output.checkpoint_wall_interval)"
         )
     try:
         with np.load(path, allow_pickle=False) as npz:

@@ -137,6 +137,11 @@ def dt_value(v, key):
     return positive(v, key)
 
 
+def zero_if_none(v, key):
+    """A number >= 0, with None (from the Python API; TOML has no null) read as 0 (off)."""
+    return 0.0 if v is None else non_negative(v, key)
+
+
 def optional(check):
     def inner(v, key):
         if v is None or v == "auto":
@@ -204,6 +209,8 @@ SCHEMA = {
         "beams_in_frames": (boolean, True),
         # s of simulated time between checkpoints (DIR/checkpoint.npz); unset: only at the end
         "checkpoint_interval": (positive, None),
+        # s of wall-clock time between checkpoints, checked at history rows; 0 (or None) turns it off
+        "checkpoint_wall_interval": (zero_if_none, 600.0),
     },
     # optional sections (None when absent)
     "container": {

@@ -9,7 +9,8 @@ Python API::
     print(result.summary["broken_beams"], result.summary["tet_steps_per_second"])
     history = gw.read_history(result.out_dir / "history.csv")
 
-A run writes ``DIR/checkpoint.npz`` at its end (and every ``output.checkpoint_interval``);
+A run writes ``DIR/checkpoint.npz`` at its end, every ``output.checkpoint_interval`` (simulated
+time) and every ``output.checkpoint_wall_interval`` (wall-clock time, default 10 minutes);
 :func:`granwarp.checkpoint.resume_simulation` continues it exactly. Setting
 :attr:`Simulation.stop_requested` (the CLI's SIGINT/SIGTERM handler does) stops a run at the end of
 its current chunk of steps, with a checkpoint.
@@ -733,7 +734,9 @@ class Simulation:
 
         A resumed simulation (:func:`granwarp.checkpoint.resume_simulation`) appends to
         ``history.csv`` and ``frames.pvd``. ``DIR/checkpoint.npz`` is written every
-        ``output.checkpoint_interval`` and at the end; when :attr:`stop_requested` is set the run stops
+        ``output.checkpoint_interval`` s of simulated time, at the first history row after every
+        ``output.checkpoint_wall_interval`` s of wall-clock time (default 600; 0 or None: off) since the
+        last one (or the run's start), and at the end; when :attr:`stop_requested` is set the run stops
         at the end of the current chunk, writes the checkpoint and returns ``interrupted=True``.
         Frames and checkpoints fall on history rows (whole numbers of output intervals), so they
         never change where the contact chunks end (see :mod:`granwarp.checkpoint`).
@@ -783,6 +786,7 @@ class Simulation:
         frame_every = _on_grid(total / frames, every) if frames else 0
         interval = cfg["output"]["checkpoint_interval"]
         checkpoint_every = _on_grid(interval / dt, every) if interval else 0
+        wall_interval = float(cfg["output"].get("checkpoint_wall_interval") or 0.0)
         out = self.out_dir
         history = None
         columns = HISTORY_COLUMNS + self.rig.columns()
@@ -820,6 +824,7 @@ class Simulation:
                 self.frame_index += 1
         session_start = self.stepping_seconds
         progress.start(self.step_count)
+        last_checkpoint = time.monotonic()
         interrupted = False
         try:
             while self.step_count < total:
@@ -837,8 +842,11 @@ class Simulation:
                         if not self._pvd or self._pvd[-1][0] != self.time:
                             self._frame(self.frame_index)
                             self.frame_index += 1
-                    if out is not None and checkpoint_every and self.step_count % checkpoint_every == 0 and self.step_count < total:
+                    on_interval = checkpoint_every and self.step_count % checkpoint_every == 0
+                    on_wall = wall_interval > 0.0 and time.monotonic() - last_checkpoint >= wall_interval
+                    if out is not None and not last and (on_interval or on_wall):
                         save_checkpoint(out / CHECKPOINT_NAME, self)
+                        last_checkpoint = time.monotonic()
                 progress.update(self.step_count, self.time, self.stepping_seconds - session_start, broken)
                 if self.stopped:
                     break

@@ -176,6 +176,45 @@ def test_checkpoints_at_the_interval(tmp_path, monkeypatch):
     assert (tmp_path / "run" / ck.CHECKPOINT_NAME).is_file()
 
 
+def test_wall_clock_checkpoints_fall_on_history_rows_and_keep_the_run_exact(uninterrupted, tmp_path, monkeypatch):
+    """Run with output.checkpoint_wall_interval = 1 ns: check that a checkpoint holding the row's step is
+    on disk at every history row before the end (as a run killed there would leave it), and that the
+    run still equals run A bit for bit (the checkpoints add no chunk end)."""
+    written = []
+    save = ck.save_checkpoint
+
+    def spy(path, sim):
+        out = save(path, sim)
+        written.append(ck.read_checkpoint(path)["extra"]["step"])
+        return out
+
+    monkeypatch.setattr(ck, "save_checkpoint", spy)
+    cfg = load_config(_config(tmp_path), ["output.checkpoint_wall_interval=1e-9"])
+    Simulation(cfg, out_dir=tmp_path / "D").run()
+    assert written == [EVERY, 2 * EVERY, 3 * EVERY, STEPS]
+    _assert_same_run(uninterrupted, tmp_path / "D")
+
+
+def test_wall_clock_checkpoints_default_and_off(tmp_path, monkeypatch):
+    """Check that output.checkpoint_wall_interval defaults to 600 s, that 0 turns it off (the run then
+    checkpoints only at its end) and that a negative interval is refused naming the key."""
+    assert load_config(_config(tmp_path))["output"]["checkpoint_wall_interval"] == 600.0
+    written = []
+    save = ck.save_checkpoint
+
+    def spy(path, sim):
+        written.append(sim.step_count)
+        return save(path, sim)
+
+    monkeypatch.setattr(ck, "save_checkpoint", spy)
+    text = SCENE.replace("duration = 2.0e-5", "duration = 4.0e-6").replace("output_interval = 5.0e-6", "output_interval = 1.0e-6")
+    cfg = load_config(_config(tmp_path, text.replace("frames = 4", "frames = 0")), ["output.checkpoint_wall_interval=0"])
+    Simulation(cfg, out_dir=tmp_path / "run").run()
+    assert written == [80]
+    with pytest.raises(ConfigError, match="output.checkpoint_wall_interval must be >= 0"):
+        load_config(_config(tmp_path), ["output.checkpoint_wall_interval=-1"])
+
+
 def test_checkpoint_interval_must_be_positive(tmp_path):
     """Check that a non-positive output.checkpoint_interval is refused naming the key."""
     with pytest.raises(ConfigError, match="output.checkpoint_interval must be positive"):
