@@ -3,13 +3,19 @@
 Grains are meshed into tetrahedral rigid blocks glued by breakable Timoshenko beams (Liu et al. 2019);
 blocks touch walls and each other through the common plane. The same Warp kernels run on the CPU
 and on CUDA GPUs. Units are SI throughout.
+
+Importing granwarp turns Warp's init banner and module-load lines off (warnings stay); set
+``GRANWARP_WARP_VERBOSE=1`` in the environment, or ``warp.config.log_level = warp.LOG_INFO`` after the
+import, to see them (:mod:`granwarp.warp_log`).
 """
 
 __version__ = "0.1.0"
 
+from . import warp_log  # noqa: F401  (first: Warp's banner and module-load lines off, see granwarp.warp_log)
 from .builder import Material, ModelBuilder
 from .config import load_config
 from .contact import common_plane, plane_contact
+from .contacts import Contacts
 from .errors import ConfigError, GranwarpError, MeshError
 from .fragments import find_fragments, sieve
 from .mesh import TetMesh, instance_grains, load_mesh, mesh_sphere, random_quaternions
@@ -21,6 +27,7 @@ from .solver import Solver
 __all__ = [
     "__version__",
     "ConfigError",
+    "Contacts",
     "Control",
     "GranwarpError",
     "Material",

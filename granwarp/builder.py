@@ -180,8 +180,10 @@ class ModelBuilder:
     # ------------------------------------------------------------------ input
     def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None):
         """Add blocks: ``points`` (P,3) m, ``tets`` (T,4) vertex ids, ``tet_grain`` (T,) local grain ids
-        0..G-1. ``velocity`` / ``angular_velocity`` (G,3) per grain (m/s, rad/s about the grain's
-        volume centroid). Returns the global ids of the new grains."""
+        0..G-1. ``velocity`` / ``angular_velocity``: the grains' initial rigid motion, (G,3) per grain
+        or one (3,) for all (m/s, and rad/s about the grain's volume centroid; None: at rest);
+        ``model.state()`` of the finalized model starts with it (see
+        :meth:`granwarp.Model.initial_velocities`). Returns the global ids of the new grains."""
         points = np.asarray(points, dtype=np.float64)
         tets = np.asarray(tets, dtype=np.int64)
         tet_grain = np.asarray(tet_grain, dtype=np.int64)
@@ -377,12 +379,9 @@ class ModelBuilder:
 
 
 def initial_block_velocities(model):
-    """Per-block velocity and angular velocity (numpy) from the grains' rigid motions."""
-    h = model.host
-    g = h["block_grain"]
-    w = h["grain_angular_velocity"][g]
-    v = h["grain_velocity"][g] + np.cross(w, h["block_rest_position"] - h["grain_center"][g])
-    return v, w
+    """Per-block velocity (N,3) m/s and angular velocity (N,3) rad/s (numpy) from the grains' rigid
+    motions: :meth:`granwarp.Model.initial_velocities` (``model.state()`` starts with them)."""
+    return model.initial_velocities()
 
 
 def beam_local_stiffness(length, area, E, G, kappa):

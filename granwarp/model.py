@@ -56,8 +56,30 @@ class Model:
         self.host = {}
 
     def state(self) -> "State":
-        """Return a new State at rest (zero displacement, identity orientation, zero velocities)."""
-        return State(self)
+        """Return a new State at the start of a run: zero displacement, identity orientation, and the
+        grains' initial rigid motions (:meth:`initial_velocities`, the ``velocity`` and
+        ``angular_velocity`` given to :meth:`granwarp.ModelBuilder.add_grains`; zero when none were
+        given)."""
+        state = State(self)
+        v, w = self.initial_velocities()
+        if np.any(v) or np.any(w):
+            state.set_velocities(self, v, w)
+        return state
+
+    def initial_velocities(self):
+        """Per-block velocity (N,3) m/s and angular velocity (N,3) rad/s (world frame, numpy float64)
+        of the grains' rigid motions: ``v_g + w_g x (x0 - c_g)`` for a block of grain ``g`` with rest
+        centroid ``x0``, ``v_g`` and ``w_g`` from :meth:`granwarp.ModelBuilder.add_grains` and ``c_g``
+        the grain's volume centroid (m). Zeros for a model built without them."""
+        h = self.host
+        n = self.block_count
+        if "grain_velocity" not in h or "block_grain" not in h:
+            return np.zeros((n, 3)), np.zeros((n, 3))
+        g = h["block_grain"]
+        w = np.asarray(h["grain_angular_velocity"], dtype=np.float64)[g]
+        offset = h["block_rest_position"] - h["grain_center"][g]
+        v = np.asarray(h["grain_velocity"], dtype=np.float64)[g] + np.cross(w, offset)
+        return v, w
 
     def control(self) -> "Control":
         """Return a new Control with the model's gravity and zero wall velocities."""

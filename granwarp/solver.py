@@ -30,8 +30,26 @@ class Solver:
     def step(self, state_in, state_out, control, contacts, dt: float):
         """Advance ``state_in`` by ``dt`` seconds into ``state_out`` (may be the same object).
 
+        Args:
+            state_in, state_out: :class:`granwarp.State` of this solver's model (``model.state()``).
+            control: :class:`granwarp.Control` (``model.control()``): gravity, wall velocities.
+            contacts: the block-block contact of the model, a :class:`granwarp.Contacts` (candidate
+                pairs from a broad phase with a Verlet skin, each pair's tangential history and spring
+                energies; updated in place), or None: no block-block contact, blocks touch only the
+                walls and pass through each other (fine for one grain, or grains that never meet).
+                Make it with ``contacts = Contacts(model)`` and ``contacts.build(state)`` before the
+                first step. Its candidate list stays valid while no vertex has moved more than half
+                the skin (``contacts.broad.skin``, m) since the last build: every few steps read
+                ``motion, beams_changed = contacts.broad.read_watch()`` (m since the build, and
+                whether a beam broke; the step updates the watch) and call ``contacts.build(state)``
+                when ``motion > 0.25 * contacts.broad.skin`` or ``beams_changed``, checking often
+                enough that no vertex moves another quarter skin in between. (The
+                :class:`granwarp.Simulation` does this per chunk of steps and redoes a chunk that
+                passed half the skin: :meth:`granwarp.Simulation.advance`.)
+            dt: time step (s), at most ``model.dt_critical``.
+
         Loads of this step are accumulated in ``state_in.block_force/torque``, ``wall_force`` and
-        ``measure_force``; ``contacts`` (or None for no block-block contact) is updated in place.
+        ``measure_force``. Nothing is allocated or read back to the host.
         """
         model = self.model
         if state_out is not state_in:
