@@ -1,4 +1,4 @@
-"""Speed and memory of one crush-bed step (issue 7): tet-steps per second, ms per step by stage,
+"""Speed and memory of one crush-bed step: tet-steps per second, ms per step by stage,
 device memory per block.
 
 A bed of ``--grains`` spheres of ``--diameter`` m meshed at ``--mesh-size`` m is deposited into a
@@ -14,10 +14,11 @@ length synchronizes around every kernel launch and every contact rebuild for the
     python benchmarks/bench.py --device cuda:0 --resume out/crush12 --steps 500   # deep in a crush
 
 ``--resume DIR`` times the steps from a run's checkpoint (``DIR/checkpoint.npz``, written at the end
-of a run, on an interrupt and every ``output.checkpoint_interval``) instead of a fresh bed: the
-state of a bed deep in a crush, with its contacts, broken beams and fragments, which a warm-up from
-an intact bed does not reach. The run's config is used as it is (its stop force and stop
-displacement lifted so that the timed steps are all taken); ``--warmup`` defaults to 0 then, and
+of a run, on an interrupt, every ``output.checkpoint_interval`` and every
+``output.checkpoint_wall_interval``) instead of a fresh bed: the state of a bed deep in a crush, with
+its contacts, broken beams and fragments, which a warm-up from an intact bed does not reach. The
+run's config is used as it is (its stop force and stop displacement lifted so that the timed steps
+are all taken, also from a run that ended at its stop force); ``--warmup`` defaults to 0 then, and
 ``--grains``, ``--mesh-size``, ``--diameter``, ``--plate-velocity`` and ``--seed`` are the run's.
 
 Meshes come from the mesh cache (``$GRANWARP_CACHE``, default ``~/.cache/granwarp``) when gmsh is
@@ -275,7 +276,13 @@ def resumed_simulation(run_dir, device):
     overrides = [f"simulation.device={device}"]
     if load_config(run_dir / "config.toml")["plate"] is not None:
         overrides += ["plate.stop_force=1.0e30", "plate.stop_displacement=1.0e3"]
-    return resume_simulation(run_dir, overrides, quiet=True)
+    sim = resume_simulation(run_dir, overrides, quiet=True)
+    if sim.stopped:
+        # the run ended at its stop force: the checkpoint holds the trigger (``stopped`` and the state's
+        # stop_step), which ``advance`` obeys; clear it as ``Simulation.run`` does once the force is raised
+        sim.stopped = False
+        sim.state.stop_step.fill_(-1)
+    return sim
 
 
 def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print,
@@ -317,9 +324,11 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         log("warning: the plate does not press on the bed yet after the warm-up; raise --warmup")
     rebuilds0, redos0 = sim.rebuilds, sim.redos
     t0 = time.perf_counter()
-    sim.advance(steps)
+    done = sim.advance(steps)
     wp.synchronize_device(dev)
     wall = time.perf_counter() - t0
+    if done != steps:
+        raise RuntimeError(f"the timed pass took {done} of {steps} steps")
     rebuilds, redos = sim.rebuilds - rebuilds0, sim.redos - redos0
     active_end = sim.contacts.read_stats()[0] if sim.contacts is not None else 0
     mem_after = device_memory(dev)

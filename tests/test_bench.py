@@ -80,3 +80,26 @@ def test_bench_resumes_a_crush_from_its_checkpoint(tmp_path, capsys):
     assert _bench().main(["--resume", str(tmp_path)]) == 2
     assert "holds no config.toml" in capsys.readouterr().err.strip().splitlines()[-1]
 
+
+
+def test_bench_resumes_a_run_that_stopped_at_its_stop_force(tmp_path, capsys):
+    """Crush two coarse grains until the plate load reaches a 200 N stop force, then time steps from
+    that run's checkpoint: check that the stop is lifted, so every timed and instrumented step is taken
+    from where the run stopped, with the plate still pressing."""
+    from granwarp.cli import main as cli_main
+
+    cfg = tmp_path / "crush.toml"
+    cfg.write_text(CRUSH)
+    weak = ["material.unbreakable=false", "material.tensile_strength=1e5", "material.shear_strength=3e5",
+            "plate.velocity=0.5", "plate.stop_force=200", "plate.stop_displacement=1.5e-3"]
+    sets = [arg for s in weak for arg in ("--set", s)]
+    assert cli_main(["run", str(cfg), "--out", str(tmp_path / "run"), "--quiet", *sets]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["stop_reason"] == "stop_force", summary["stop_reason"]
+    capsys.readouterr()
+    out = tmp_path / "bench.json"
+    rc = _bench().main(["--device", "cpu", "--resume", str(tmp_path / "run"), "--steps", "10", "--json", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    r = json.loads(out.read_text())
+    assert r["start_step"] == summary["steps"] and r["steps"] == 10
+    assert r["plate_force_start"] > 0 and r["tet_steps_per_second"] > 0
