@@ -146,6 +146,11 @@ def dt_value(v, key):
     return positive(v, key)
 
 
+def zero_if_none(v, key):
+    """A number >= 0, with None (from the Python API; TOML has no null) read as 0 (off)."""
+    return 0.0 if v is None else non_negative(v, key)
+
+
 def optional(check):
     """``check`` that also lets None (unset) and "auto" through."""
 

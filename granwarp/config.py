@@ -37,6 +37,7 @@ from .checks import (
     vec3,
     vec3_list,
     vec3_or_list,
+    zero_if_none,
 )
 from .errors import ConfigError
 from .material import Material
@@ -91,6 +92,10 @@ class OutputConfig:
     frames: int = setting(10, integer_ge(0), "", "about how many VTU frames to write (0: none)")
     beams_in_frames: bool = setting(True, boolean, "", "write the intact beams as line cells into the frames")
     checkpoint_interval: float | None = setting(None, optional(positive), "s", "simulated time between checkpoints; unset: only at the end")
+    checkpoint_wall_interval: float = setting(
+        600.0, zero_if_none, "s",
+        "wall-clock time between checkpoints, taken at the first history row past it; 0 turns it off",
+    )
 
 
 @dataclass(kw_only=True)
