@@ -256,7 +256,7 @@ def choose_dt(cfg: dict, model) -> float:
     crit = model.dt_critical
     if sim.dt == "auto":
         if sim.dt_safety >= 1.0:
-            raise ConfigError(f"simulation.dt_safety must be below 1 (got {sim['dt_safety']:g})")
+            raise ConfigError(f"simulation.dt_safety must be below 1 (got {sim.dt_safety:g})")
         return sim.dt_safety * crit
     dt = sim.dt
     if dt > crit:
@@ -754,12 +754,12 @@ class Simulation:
             self.state.stop_step.fill_(-1)
         if self.resumed and self.step_count >= total and stop_reason == "stop_displacement":
             raise ConfigError(
-                f"the plate already travelled plate.stop_displacement = {plate['stop_displacement']:g} m "
+                f"the plate already travelled plate.stop_displacement = {plate.stop_displacement:g} m "
                 f"(step {self.step_count}); pass --set plate.stop_displacement=... beyond it to go on"
             )
         if self.resumed and self.step_count >= total:
             raise ConfigError(
-                f"simulation.duration = {sim['duration']:g} s: the run already reached t = {self.time:.6g} s "
+                f"simulation.duration = {sim.duration:g} s: the run already reached t = {self.time:.6g} s "
                 f"(step {self.step_count}); pass --set simulation.duration=... beyond it to go on"
             )
         if sim.output_interval is not None or self._history_every is None:
@@ -770,7 +770,7 @@ class Simulation:
         frame_every = _on_grid(total / frames, every) if frames else 0
         interval = cfg.output.checkpoint_interval
         checkpoint_every = _on_grid(interval / dt, every) if interval else 0
-        wall_interval = float(cfg["output"].get("checkpoint_wall_interval") or 0.0)
+        wall_interval = float(cfg.output.checkpoint_wall_interval or 0.0)
         out = self.out_dir
         history = None
         columns = HISTORY_COLUMNS + self.rig.columns()

@@ -198,7 +198,7 @@ def test_wall_clock_checkpoints_fall_on_history_rows_and_keep_the_run_exact(unin
 def test_wall_clock_checkpoints_default_and_off(tmp_path, monkeypatch):
     """Check that output.checkpoint_wall_interval defaults to 600 s, that 0 turns it off (the run then
     checkpoints only at its end) and that a negative interval is refused naming the key."""
-    assert load_config(_config(tmp_path))["output"]["checkpoint_wall_interval"] == 600.0
+    assert load_config(_config(tmp_path)).output.checkpoint_wall_interval == 600.0
     written = []
     save = ck.save_checkpoint
 
