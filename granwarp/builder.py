@@ -12,6 +12,7 @@ from .errors import ConfigError, GranwarpError
 from .material import Material
 from .mesh import matrix_to_quat
 from .model import Model
+from .packing import box_walls
 
 
 def restitution_damping_ratio(e: float) -> float:
@@ -96,16 +97,24 @@ class ModelBuilder:
         self._grain_center = []
         self._point_offset = 0
         self._grain_offset = 0
+        self._grain_diameter = []
         self.walls: list[_Wall] = []
         self.measuring_points = []
+        #: the pressure plate's wall index (-1: none), the plate load (N) that stops the run and the
+        #: wall the plate presses against (-1: the first wall facing the plate, if any)
+        self.plate_wall = -1
+        self.plate_stop_force = None
+        self.base_wall = -1
 
     # ------------------------------------------------------------------ input
-    def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None):
+    def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None, diameter=None):
         """Add blocks: ``points`` (P,3) m, ``tets`` (T,4) vertex ids, ``tet_grain`` (T,) local grain ids
         0..G-1. ``velocity`` / ``angular_velocity``: the grains' initial rigid motion, (G,3) per grain
         or one (3,) for all (m/s, and rad/s about the grain's volume centroid; None: at rest);
         ``model.state()`` of the finalized model starts with it (see
-        :meth:`granwarp.Model.initial_velocities`). Returns the global ids of the new grains."""
+        :meth:`granwarp.Model.initial_velocities`). ``diameter`` (G,) or one value, m: the grains'
+        nominal size (``model.host["grain_diameter"]``; None: twice the largest distance of a grain's
+        vertex from its volume centroid). Returns the global ids of the new grains."""
         points = np.asarray(points, dtype=np.float64)
         tets = np.asarray(tets, dtype=np.int64)
         tet_grain = np.asarray(tet_grain, dtype=np.int64)
@@ -127,6 +136,7 @@ class ModelBuilder:
         self._grain.append(tet_grain + self._grain_offset)
         self._grain_velocity.append(np.array(velocity))
         self._grain_angular_velocity.append(np.array(angular_velocity))
+        self._grain_diameter.append(np.full(g, np.nan) if diameter is None else np.broadcast_to(np.asarray(diameter, float), (g,)).copy())
         self._point_offset += len(points)
         ids = np.arange(self._grain_offset, self._grain_offset + g)
         self._grain_offset += g
@@ -147,6 +157,31 @@ class ModelBuilder:
             raise ConfigError(f"{label}.stiffness must be positive in Pa/m (got {stiffness})")
         self.walls.append(_Wall(np.asarray(point, dtype=np.float64), normal / length, float(friction), label, stiffness))
         return len(self.walls) - 1
+
+    def add_box(self, lower, upper, friction=0.5, stiffness=None):
+        """Add a container open at the top, of inner bounds ``lower``/``upper`` (m): the base and four
+        side walls of :func:`granwarp.packing.box_walls` (named :data:`granwarp.packing.BOX_WALL_NAMES`).
+        The base is the wall a plate presses against. Returns the five wall indices."""
+        ids = [self.add_wall(p, n, friction, name=name, stiffness=stiffness) for name, p, n in box_walls(lower, upper)]
+        self.base_wall = ids[0]
+        return ids
+
+    def add_plate(self, axis: int, position: float, friction=0.5, stiffness=None, stop_force=None):
+        """Add the pressure plate: a wall named ``plate`` through ``position`` (m) along ``axis`` (0, 1,
+        2) whose normal points to ``-axis`` (the plate presses towards lower coordinates; drive it with
+        :meth:`granwarp.Control.set_wall_velocity`). ``stop_force`` (N, None: never): the plate load at
+        which ``State.stop_step`` is set. Returns the wall index."""
+        if self.plate_wall >= 0:
+            raise ConfigError("the model has a plate already: add_plate() once")
+        if stop_force is not None and not stop_force > 0.0:
+            raise ConfigError(f"plate.stop_force must be positive in N (got {stop_force})")
+        point = np.zeros(3)
+        point[axis] = position
+        normal = np.zeros(3)
+        normal[axis] = -1.0
+        self.plate_wall = self.add_wall(point, normal, friction, name="plate", stiffness=stiffness)
+        self.plate_stop_force = None if stop_force is None else float(stop_force)
+        return self.plate_wall
 
     def add_measuring_point(self, wall, center, radius, name):
         """Record the wall-normal contact force inside a circle of ``radius`` (m) around ``center``."""
@@ -259,6 +294,14 @@ class ModelBuilder:
         model.measure_center = arr(np.array([m[1] for m in mps], np.float32).reshape(-1, 3), wp.vec3)
         model.measure_radius = arr(np.array([m[2] for m in mps], np.float32), float)
         model.measure_names = [m[3] for m in mps]
+        model.plate_wall = self.plate_wall
+        model.base_wall = self.base_wall
+        if model.plate_wall >= 0 and model.base_wall < 0:  # the first wall facing the plate
+            axis = int(np.argmax(np.abs(walls[model.plate_wall].normal)))
+            facing = [k for k, w in enumerate(walls) if k != model.plate_wall and w.normal[axis] > 0.999]
+            model.base_wall = facing[0] if facing else -1
+        if self.plate_stop_force is not None:
+            model.plate_stop_force = self.plate_stop_force
 
         grain_velocity = np.concatenate(self._grain_velocity)
         grain_angular_velocity = np.concatenate(self._grain_angular_velocity)
@@ -266,6 +309,13 @@ class ModelBuilder:
         grain_center = np.stack(
             [np.bincount(grain, weights=volume * centroid[:, k], minlength=model.grain_count) for k in range(3)], axis=1
         ) / grain_volume[:, None]
+        grain_diameter = np.concatenate(self._grain_diameter)
+        unset = np.isnan(grain_diameter)
+        if unset.any():
+            reach = np.linalg.norm(verts - grain_center[grain][:, None, :], axis=2).max(axis=1)
+            largest = np.zeros(model.grain_count)
+            np.maximum.at(largest, grain, reach)
+            grain_diameter[unset] = 2.0 * largest[unset]
         model.host = {
             "points": points,
             "tets": tets,
@@ -283,6 +333,7 @@ class ModelBuilder:
             "grain_center": grain_center,
             "grain_velocity": grain_velocity,
             "grain_angular_velocity": grain_angular_velocity,
+            "grain_diameter": grain_diameter,
             "wall_point": np.array([w.point for w in walls]).reshape(-1, 3),
             "wall_normal": np.array([w.normal for w in walls]).reshape(-1, 3),
             "gravity": self.gravity,
