@@ -19,13 +19,15 @@ import numpy as np
 from .errors import MeshError
 
 __all__ = [
-    "tet_volume",
-    "tet_centroid",
-    "tet_second_moment",
-    "tet_inertia",
-    "orient_tets",
-    "interior_faces",
+    "block_world_vertices",
     "boundary_faces",
+    "interior_faces",
+    "orient_tets",
+    "quat_to_matrix",
+    "tet_centroid",
+    "tet_inertia",
+    "tet_second_moment",
+    "tet_volume",
     "triangle_area",
     "vertex_sharing_pairs",
 ]
@@ -283,3 +285,46 @@ def vertex_sharing_pairs(tets, tet_grain) -> np.ndarray:
     if key.shape[0] > 1:
         key = key[np.concatenate(([True], key[1:] != key[:-1]))]
     return np.stack([key // T, key % T], axis=1)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrices of (x, y, z, w) quaternions: (..., 4) -> (..., 3, 3).
+
+    Same convention as ``warp.quat_to_matrix`` (``R @ v`` rotates ``v``). Non-unit
+    quaternions are normalized; a zero quaternion raises ValueError.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternions must have shape (..., 4), got {q.shape}")
+    n2 = np.einsum("...i,...i->...", q, q)
+    if np.any(n2 == 0.0):
+        raise ValueError("cannot turn a zero quaternion into a rotation")
+    s = 2.0 / n2
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = s * x * x, s * y * y, s * z * z
+    xy, xz, yz = s * x * y, s * x * z, s * y * z
+    wx, wy, wz = s * w * x, s * w * y, s * w * z
+    r = np.empty(q.shape[:-1] + (3, 3), dtype=np.float64)
+    r[..., 0, 0] = 1.0 - (yy + zz)
+    r[..., 0, 1] = xy - wz
+    r[..., 0, 2] = xz + wy
+    r[..., 1, 0] = xy + wz
+    r[..., 1, 1] = 1.0 - (xx + zz)
+    r[..., 1, 2] = yz - wx
+    r[..., 2, 0] = xz - wy
+    r[..., 2, 1] = yz + wx
+    r[..., 2, 2] = 1.0 - (xx + yy)
+    return r
+
+
+def block_world_vertices(rest_position, rest_vertices, u, q) -> np.ndarray:
+    """(N, 4, 3) float64 world vertices of rigid tet blocks.
+
+    ``rest_position`` (N, 3) m: the blocks' rest centroids; ``rest_vertices`` (N, 4, 3) m: their vertices
+    about the centroid at rest; ``u`` (N, 3) m: the centroids' displacements; ``q`` (N, 4): the blocks'
+    (x, y, z, w) orientations (:func:`quat_to_matrix`). Vertex k of block n is
+    ``rest_position[n] + u[n] + R(q[n]) @ rest_vertices[n, k]``.
+    """
+    R = quat_to_matrix(np.asarray(q).astype(np.float64))
+    x = np.asarray(rest_position, dtype=np.float64) + np.asarray(u).astype(np.float64)
+    return x[:, None, :] + np.einsum("nij,nkj->nki", R, rest_vertices)

@@ -32,6 +32,7 @@ from .builder import ModelBuilder, initial_block_velocities
 from .calibration.cache import resolve_material
 from .errors import ConfigError
 from .fpu import flush_subnormals
+from .geometry import block_world_vertices as world_vertices
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .output import (
     HistoryWriter,
@@ -269,12 +270,7 @@ def choose_dt(cfg: dict, model) -> float:
 
 def block_world_vertices(model, u, q):
     """World vertices (N,4,3) float64 of the blocks for displacements ``u`` and orientations ``q``."""
-    from .mesh import quat_to_matrix
-
-    h = model.host
-    R = quat_to_matrix(q.astype(np.float64))
-    x = h["block_rest_position"] + u.astype(np.float64)
-    return x[:, None, :] + np.einsum("nij,nkj->nki", R, h["block_rest_vertices"])
+    return world_vertices(model.host["block_rest_position"], model.host["block_rest_vertices"], u, q)
 
 
 def diagnostics(model, state, contacts=None) -> dict:
