@@ -1,4 +1,5 @@
-"""Outputs that survive crashes: atomic files, an append-only history, VTU frames and a PVD index.
+"""The files of a run: atomic writes, an append-only history, VTU frames and a PVD index, and their
+readers.
 
 Every file except ``history.csv`` is written to a temporary file in the same folder and renamed
 into place, so a reader never sees a half-written file. ``history.csv`` is appended one flushed row
@@ -8,6 +9,8 @@ strict: NaN and infinities are written as ``null``.
 
 :func:`check_run_folder` and :func:`clear_run_outputs` guard ``granwarp run --out``: a folder that
 holds a run is not written over unless asked, and then only the run's own outputs are removed.
+:func:`read_run_config`, :func:`pvd_entries` and :func:`read_frame` read a saved run back (``granwarp
+sieve``, ``granwarp render``); a missing or damaged file raises :class:`GranwarpError` (one line).
 """
 
 from __future__ import annotations
@@ -19,10 +22,14 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+import tomllib
 
 from .errors import GranwarpError
 
@@ -92,11 +99,9 @@ def have_matplotlib() -> bool:
     are still written, and ``granwarp sieve DIR`` redraws the sieve picture where matplotlib is)."""
     global _MPL_WARNED
     try:
-        import matplotlib  # noqa: F401, PLC0415
+        import matplotlib  # noqa: F401, PLC0415  (heavy and optional: imported only to check)
     except ImportError:
         if not _MPL_WARNED:
-            import sys
-
             print("granwarp: warning: matplotlib is not installed; PNG pictures are skipped", file=sys.stderr)
             _MPL_WARNED = True
         return False
@@ -190,7 +195,7 @@ def write_frame(path, block_vertices, cell_data: dict, beam_lines=None, line_poi
     ``block_vertices`` (N,4,3) m; ``cell_data`` name -> (N,) or (N,3) arrays for the tets;
     ``beam_lines`` (M,2) indices into ``line_points`` (K,3) (the block centroids).
     """
-    import meshio
+    import meshio  # heavy: imported when a frame is written or read
 
     n = len(block_vertices)
     points = block_vertices.reshape(-1, 3)
@@ -221,7 +226,7 @@ def read_vtu(path):
     """Read a VTU file with meshio; a missing, truncated or damaged file raises :class:`GranwarpError`
     (one line). ``meshio.read`` would print ``Error: ...`` and exit the process on a damaged file, so
     meshio's VTU reader is called directly."""
-    import meshio
+    import meshio  # heavy: imported when a frame is written or read
     import meshio.vtu
 
     path = Path(path)
@@ -234,6 +239,92 @@ def read_vtu(path):
         raise GranwarpError(
             f"cannot read frame {path}: truncated or damaged VTU file ({why}); rerun the run, or pick another --frame"
         ) from None
+
+
+class Frame(NamedTuple):
+    """One saved frame (:func:`read_frame`); unpacks as ``verts, fields, beams``."""
+
+    #: (N, 4, 3) float64 world vertices of the blocks (tets), m
+    vertices: np.ndarray
+    #: cell field name (``grain``, ``fragment``, ``velocity``, ``damage``) -> (N, ...) values of the tets
+    fields: dict
+    #: (M, 2) int64 intact beams as pairs of block indices
+    beams: np.ndarray
+
+
+def read_frame(path, require=()) -> Frame:
+    """Read a VTU frame written by :func:`write_frame`: the tet cells' points, their cell fields and the
+    line cells (intact beams) with the 4N point offset removed (line points are the block centroids,
+    appended after the 4N tet points).
+
+    ``require``: names of cell fields the frame must hold. A frame without tets, without a required
+    field or whose lines do not join blocks raises :class:`GranwarpError` (one line).
+    """
+    path = Path(path)
+    mesh = read_vtu(path)
+    points = np.asarray(mesh.points, dtype=np.float64)
+    tets, lines, fields = [], [], {}
+    for k, block in enumerate(mesh.cells):
+        if block.type == "tetra":
+            tets.append(np.asarray(block.data, dtype=np.int64))
+            for name, data in mesh.cell_data.items():
+                fields.setdefault(name, []).append(np.asarray(data[k]))
+        elif block.type == "line":
+            lines.append(np.asarray(block.data, dtype=np.int64))
+    if not tets:
+        raise GranwarpError(f"frame {path} holds no tetra cells")
+    for name in require:
+        if name not in fields:
+            raise GranwarpError(f"frame {path} has no {name!r} cell data")
+    tets = np.concatenate(tets)
+    n = len(tets)
+    fields = {name: np.concatenate(v) for name, v in fields.items()}
+    beams = np.concatenate(lines) - 4 * n if lines else np.zeros((0, 2), dtype=np.int64)
+    if beams.size and (beams.min() < 0 or beams.max() >= n):
+        raise GranwarpError(f"frame {path}: beam line cells do not point at the {n} block centroids")
+    return Frame(points[tets], fields, beams)
+
+
+def pvd_entries(run_dir) -> list[tuple[float, str]]:
+    """``[(time s, file relative to run_dir)]`` of ``run_dir/frames.pvd`` (:func:`write_pvd`), in the order
+    listed (a time that is not a number reads NaN). A run without frames raises :class:`GranwarpError`."""
+    run_dir = Path(run_dir)
+    pvd = run_dir / "frames.pvd"
+    if not pvd.is_file():
+        raise GranwarpError(f"no frames in {run_dir}: {pvd.name} not found (run with output.frames > 0)")
+    try:
+        root = ET.parse(pvd).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise GranwarpError(f"cannot read {pvd}: {exc}") from None
+    entries = []
+    for ds in root.iter("DataSet"):
+        name = ds.get("file")
+        if name:
+            try:
+                t = float(ds.get("timestep", "nan"))
+            except ValueError:
+                t = float("nan")
+            entries.append((t, name))
+    if not entries:
+        raise GranwarpError(f"no frames in {run_dir}: {pvd.name} lists none (run with output.frames > 0)")
+    return entries
+
+
+def read_run_config(run_dir) -> dict:
+    """The ``config.toml`` a run wrote into ``run_dir``, as the plain TOML tables (not checked against the
+    configuration's schema). A missing, unreadable, non-UTF-8 or malformed file raises
+    :class:`GranwarpError` (one line)."""
+    run_dir = Path(run_dir)
+    path = run_dir / "config.toml"
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise GranwarpError(f"{run_dir} is not a granwarp run folder: config.toml not found") from None
+    except (tomllib.TOMLDecodeError, OSError) as exc:
+        raise GranwarpError(f"cannot read {path}: {exc}") from None
+    except UnicodeDecodeError:
+        raise GranwarpError(f"cannot read {path}: not UTF-8 text (TOML files must be UTF-8)") from None
 
 
 def write_pvd(path, entries):

@@ -9,8 +9,8 @@ beams, fragment measures, sieving, writers) to the rest of granwarp:
   :class:`granwarp.simulation.Simulation` and also returns the per-block fragment
   labels (for a ``fragment`` cell field in the frames, see :func:`fragment_labels`);
 * :func:`sieve_frame` rebuilds everything from a saved run folder (``config.toml``,
-  ``frames.pvd`` and the VTU frames), which is what ``granwarp sieve DIR`` runs
-  (:func:`add_sieve_parser`, :func:`cmd_sieve`).
+  ``frames.pvd`` and the VTU frames, read by :mod:`granwarp.output`), which is what
+  ``granwarp sieve DIR`` runs (:mod:`granwarp.cli.sieve`).
 
 The initial layer of a grain (bottom, middle, top band of the initial grain centers)
 and the initial grain size d0 used for t10 always come from the *initial*
@@ -21,12 +21,9 @@ See ``docs/fragments.md`` for the sieve rule and the columns of the outputs.
 
 from __future__ import annotations
 
-import os
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from .errors import ConfigError, GranwarpError
 from .fragments import (
@@ -38,8 +35,8 @@ from .fragments import (
     sieve,
     sieve_summary,
 )
-from .geometry import tet_volume
-from .output import have_matplotlib, read_vtu, refuse_run_file
+from .geometry import block_world_vertices, tet_volume
+from .output import have_matplotlib, pvd_entries, read_frame, read_run_config, refuse_run_file
 from .reports import plot_sieve, write_fragments_csv, write_sieve_csv
 
 __all__ = [
@@ -47,10 +44,8 @@ __all__ = [
     "fragment_labels",
     "grain_size",
     "postprocess_run",
-    "read_frame",
     "sieve_frame",
-    "add_sieve_parser",
-    "cmd_sieve",
+    "sieve_out_dir",
 ]
 
 #: Files written by :func:`analyze_fragments` (and so by the other entry points).
@@ -288,13 +283,11 @@ def postprocess_run(sim, layers=3, apertures_mm=None, rule="intermediate"):
     ``summary.json``) and the (N,) int64 fragment label of every block (the ``id`` column
     of ``fragments.csv``).
     """
-    from .simulation import block_world_vertices
-
     model, state = sim.model, sim.state
     h = model.host
     u = state.block_displacement.numpy()
     q = state.block_orientation.numpy()
-    verts = block_world_vertices(model, u, q)
+    verts = block_world_vertices(h["block_rest_position"], h["block_rest_vertices"], u, q)
     rest = h["block_rest_position"][:, None, :] + h["block_rest_vertices"]
     grain = h["block_grain"]
     d0 = float(grain_size(rest, grain).max()) if len(grain) else None
@@ -319,74 +312,11 @@ def postprocess_run(sim, layers=3, apertures_mm=None, rule="intermediate"):
 # ----------------------------------------------------------------------------------
 
 
-def _pvd_entries(run_dir: Path):
-    """[(time, relative file)] of ``run_dir/frames.pvd``, in the order listed."""
-    pvd = run_dir / "frames.pvd"
-    if not pvd.is_file():
-        raise GranwarpError(f"no frames in {run_dir}: {pvd.name} not found (run with output.frames > 0)")
-    try:
-        root = ET.parse(pvd).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise GranwarpError(f"cannot read {pvd}: {exc}") from None
-    entries = []
-    for ds in root.iter("DataSet"):
-        name = ds.get("file")
-        if name:
-            try:
-                t = float(ds.get("timestep", "nan"))
-            except ValueError:
-                t = float("nan")
-            entries.append((t, name))
-    if not entries:
-        raise GranwarpError(f"no frames in {run_dir}: {pvd.name} lists none (run with output.frames > 0)")
-    return entries
-
-
-def read_frame(path):
-    """Read a VTU frame written by :func:`granwarp.output.write_frame`.
-
-    Returns ``(block_vertices (N,4,3), block_grain (N,), beam_blocks (M,2))``: the tet
-    cells' points, their ``grain`` cell data and the line cells (intact beams) with the
-    4N point offset removed (line points are the block centroids, appended after the
-    4N tet points).
-    """
-    path = Path(path)
-    mesh = read_vtu(path)
-    points = np.asarray(mesh.points, dtype=np.float64)
-    tets, lines, grain = [], [], []
-    grain_data = mesh.cell_data.get("grain")
-    for k, block in enumerate(mesh.cells):
-        if block.type == "tetra":
-            tets.append(np.asarray(block.data, dtype=np.int64))
-            if grain_data is not None:
-                grain.append(np.asarray(grain_data[k]).reshape(-1))
-        elif block.type == "line":
-            lines.append(np.asarray(block.data, dtype=np.int64))
-    if not tets:
-        raise GranwarpError(f"frame {path} holds no tetra cells")
-    if grain_data is None:
-        raise GranwarpError(f"frame {path} has no 'grain' cell data")
-    tets = np.concatenate(tets)
-    n = len(tets)
-    verts = points[tets]
-    block_grain = np.concatenate(grain).astype(np.int64)
-    beams = np.concatenate(lines) - 4 * n if lines else np.zeros((0, 2), dtype=np.int64)
-    if beams.size and (beams.min() < 0 or beams.max() >= n):
-        raise GranwarpError(f"frame {path}: beam line cells do not point at the {n} block centroids")
-    return verts, block_grain, beams
-
-
-def _read_config(run_dir: Path) -> dict:
-    path = run_dir / "config.toml"
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise GranwarpError(f"{run_dir} is not a granwarp run folder: config.toml not found") from None
-    except (tomllib.TOMLDecodeError, OSError) as exc:
-        raise GranwarpError(f"cannot read {path}: {exc}") from None
-    except UnicodeDecodeError:
-        raise GranwarpError(f"cannot read {path}: not UTF-8 text (TOML files must be UTF-8)") from None
+def _frame_blocks(path):
+    """``(block_vertices (N,4,3), block_grain (N,) int64, beam_blocks (M,2))`` of a saved frame
+    (:func:`granwarp.output.read_frame`; the frame must hold the ``grain`` cell data)."""
+    verts, fields, beams = read_frame(path, require=("grain",))
+    return verts, np.asarray(fields["grain"]).reshape(-1).astype(np.int64), beams
 
 
 def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermediate", out_dir=None) -> dict:
@@ -414,7 +344,7 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
     nlayers = _check_layers(layers, "--layers")
     _check_rule(rule, "--rule")
     _apertures_m(apertures_mm, "--apertures")
-    cfg = _read_config(run_dir)
+    cfg = read_run_config(run_dir)
     if not cfg.get("output", {}).get("beams_in_frames", True):
         raise GranwarpError(
             f"{run_dir}/config.toml has output.beams_in_frames = false: its frames hold no beams, "
@@ -424,7 +354,7 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
     if isinstance(density, bool) or not isinstance(density, (int, float)) or not density > 0:
         raise GranwarpError(f"{run_dir}/config.toml: material.density must be a positive number, got {density!r}")
 
-    entries = _pvd_entries(run_dir)
+    entries = pvd_entries(run_dir)
     index = len(entries) - 1 if frame is None else frame
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
         raise GranwarpError(f"--frame must be an integer index into frames.pvd, got {frame!r}")
@@ -443,12 +373,12 @@ def sieve_frame(run_dir, frame=None, layers=3, apertures_mm=None, rule="intermed
     for f in OUTPUT_FILES:
         refuse_run_file(out_dir / f, run_dir)
     t, name = entries[index]
-    verts, grain, beams = read_frame(run_dir / name)
+    verts, grain, beams = _frame_blocks(run_dir / name)
 
     first = run_dir / entries[0][1]
     initial = verts
     if index != 0 and first.is_file():
-        initial, grain0, _ = read_frame(first)
+        initial, grain0, _ = _frame_blocks(first)
         if initial.shape != verts.shape or not np.array_equal(grain0, grain):
             raise GranwarpError(
                 f"{first} and {run_dir / name} hold different blocks; they are not frames of one run"
@@ -478,78 +408,3 @@ def sieve_out_dir(run_dir, index: int) -> Path:
     """Default folder of ``granwarp sieve DIR --frame N``: ``DIR/sieve_frame_N`` (N >= 0, the index in
     ``frames.pvd``), apart from the run's own ``sieve.csv`` and ``sieve.png``."""
     return Path(run_dir) / f"sieve_frame_{int(index)}"
-
-
-# ----------------------------------------------------------------------------------
-# Command line: granwarp sieve DIR
-# ----------------------------------------------------------------------------------
-
-
-def _parse_apertures(text):
-    if text is None:
-        return None
-    try:
-        values = [float(s) for s in text.replace(" ", "").split(",") if s != ""]
-    except ValueError:
-        values = None
-    if not values or not all(np.isfinite(v) and v > 0 for v in values):
-        raise GranwarpError(
-            f"--apertures must be a comma-separated list of positive sizes in mm (e.g. 1,1.7,2.5), got {text!r}"
-        )
-    return values
-
-
-def add_sieve_parser(subparsers):
-    """Add the ``sieve`` subcommand to an argparse ``subparsers`` object; returns its parser.
-
-    ``granwarp sieve DIR [--frame N] [--layers K] [--apertures 1,1.7,...] [--rule R] [--out DIR]``.
-    The parser's defaults carry ``func=cmd_sieve``.
-    """
-    p = subparsers.add_parser(
-        "sieve",
-        help="fragments and sieve analysis of a saved run frame",
-        description=(
-            "Find the fragments of a saved frame (blocks joined by intact beams), sieve them with "
-            "square apertures and write fragments.csv, sieve.csv and sieve.png."
-        ),
-    )
-    p.add_argument("dir", help="run folder written by 'granwarp run' (config.toml, frames.pvd)")
-    p.add_argument("--frame", type=int, default=None, metavar="N",
-                   help="index of the frame in frames.pvd (0 = first, -1 = last; default: last)")
-    p.add_argument("--layers", type=int, default=3, metavar="K", help="initial layers, bottom to top (default 3)")
-    p.add_argument("--apertures", default=None, metavar="A1,A2,...",
-                   help="square apertures in mm (default: " + ",".join(f"{a:g}" for a in DEFAULT_APERTURES_MM) + ")")
-    p.add_argument("--rule", default="intermediate", metavar="RULE",
-                   help="sieve rule: " + ", ".join(sorted(SIEVE_RULES)) + " (default intermediate: passes when I <= a)")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="folder for the outputs (default: DIR/sieve_frame_N; never the run folder itself)")
-    p.set_defaults(func=cmd_sieve)
-    return p
-
-
-def cmd_sieve(args) -> int:
-    """Run ``granwarp sieve``; user mistakes raise :class:`GranwarpError` (one line)."""
-    import sys
-
-    apertures = _parse_apertures(args.apertures)
-    if args.rule not in SIEVE_RULES:
-        raise GranwarpError(f"--rule must be one of {', '.join(sorted(SIEVE_RULES))}, got {args.rule!r}")
-    if args.layers is None or args.layers < 1:
-        raise GranwarpError(f"--layers must be a positive integer, got {args.layers!r}")
-    run_dir = Path(args.dir)
-    if not run_dir.is_dir():
-        raise GranwarpError(f"DIR: run folder not found: {run_dir}")
-    s = sieve_frame(run_dir, frame=args.frame, layers=args.layers, apertures_mm=apertures, rule=args.rule,
-                    out_dir=args.out)
-    out = Path(args.out) if args.out else sieve_out_dir(run_dir, s["frame"])
-    t10 = s.get("t10")
-    t10_text = f"t10 = {t10:.1f}%" if t10 is not None else "t10 = n/a"
-    t = s["frame_time"]
-    t_text = f"t = {t:.4g} s" if t is not None else "t unknown"
-    print(
-        f"granwarp: frame {s['frame']} ({s['frame_file']}, {t_text}): "
-        f"{s['fragment_count']} fragments, {s['broken_grains']} broken grains, {t10_text}; "
-        f"wrote {', '.join(os.path.join(str(out), f) for f in OUTPUT_FILES)}",
-        file=sys.stderr,
-    )
-    return 0

@@ -2,8 +2,9 @@
 
 Headless (matplotlib Agg), vectorized numpy, 2D after projection:
 
-1. read ``frames/*.vtu`` through ``frames.pvd`` (meshio): the tets (4 own points each), their cell
-   fields (``grain``, ``fragment``, ``velocity``, ``damage``) and the intact beams (line cells);
+1. read ``frames/*.vtu`` through ``frames.pvd`` (:func:`granwarp.output.read_frame`): the tets (4 own
+   points each), their cell fields (``grain``, ``fragment``, ``velocity``, ``damage``) and the intact
+   beams (line cells);
 2. keep the boundary triangles: a face is dropped when an intact beam joins its tet to the tet on the
    other side (the shared face of the beam's two tets is the face opposite the vertex farthest from
    the neighbour), so fragment surfaces and crack faces show and the inside of a fragment does not;
@@ -15,7 +16,8 @@ Headless (matplotlib Agg), vectorized numpy, 2D after projection:
 
 Colour modes: ``grain`` and ``fragment`` (qualitative, cycling), ``damage`` (fraction of each
 block's beams broken, 0..1) and ``velocity`` (speed in m/s). ``--all`` renders every frame with one
-camera and one colour scale and, when ``ffmpeg`` is on PATH, joins them into an MP4.
+camera and one colour scale and, when ``ffmpeg`` is on PATH, joins them into an MP4. The command
+itself is :mod:`granwarp.cli.render`.
 """
 
 from __future__ import annotations
@@ -23,14 +25,13 @@ from __future__ import annotations
 import colorsys
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from .errors import GranwarpError
-from .output import read_vtu, refuse_run_file
+from .fragments import connected_components
+from .output import pvd_entries, read_frame, read_run_config, refuse_run_file
 
 COLORS = ("grain", "fragment", "damage", "velocity")
 #: name -> (azimuth, elevation) in degrees; the camera looks at the bed from that direction
@@ -38,42 +39,7 @@ VIEWS = {"iso": (-60.0, 25.0), "front": (-90.0, 0.0), "side": (0.0, 0.0), "top":
 #: faces of a tet: face k is opposite vertex k
 _FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
 
-__all__ = ["COLORS", "VIEWS", "add_render_parser", "boundary_faces", "cmd_render", "read_frame_fields", "render_frame", "render_run"]
-
-
-# ----------------------------------------------------------------------------- reading
-def read_frame_fields(path):
-    """Read a VTU frame of :func:`granwarp.output.write_frame`.
-
-    Returns ``(verts (N,4,3) m, fields, beams (M,2))``: ``fields`` maps each cell field name to its
-    (N,...) tet values; ``beams`` are the intact beams as block index pairs.
-    """
-    path = Path(path)
-    mesh = read_vtu(path)
-    points = np.asarray(mesh.points, dtype=np.float64)
-    tets, lines, fields = [], [], {}
-    for k, block in enumerate(mesh.cells):
-        if block.type == "tetra":
-            tets.append(np.asarray(block.data, dtype=np.int64))
-            for name, data in mesh.cell_data.items():
-                fields.setdefault(name, []).append(np.asarray(data[k]))
-        elif block.type == "line":
-            lines.append(np.asarray(block.data, dtype=np.int64))
-    if not tets:
-        raise GranwarpError(f"frame {path} holds no tetra cells")
-    tets = np.concatenate(tets)
-    n = len(tets)
-    fields = {name: np.concatenate(v) for name, v in fields.items()}
-    beams = np.concatenate(lines) - 4 * n if lines else np.zeros((0, 2), dtype=np.int64)
-    if beams.size and (beams.min() < 0 or beams.max() >= n):
-        raise GranwarpError(f"frame {path}: beam line cells do not point at the {n} block centroids")
-    return points[tets], fields, beams
-
-
-def _pvd_entries(run_dir: Path):
-    from .postprocess import _pvd_entries as entries
-
-    return entries(run_dir)
+__all__ = ["COLORS", "VIEWS", "boundary_faces", "render_frame", "render_run"]
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -140,8 +106,6 @@ def block_values(color, fields, beams, block_count, rest_beams=None):
     if color == "fragment":
         if "fragment" in fields:
             return np.asarray(fields["fragment"], dtype=np.int64).reshape(-1)
-        from .fragments import connected_components
-
         return np.asarray(connected_components(block_count, beams), dtype=np.int64)
     if color == "damage":
         if "damage" in fields:
@@ -161,9 +125,8 @@ def block_values(color, fields, beams, block_count, rest_beams=None):
 # ----------------------------------------------------------------------------- drawing
 def _walls(run_dir: Path):
     try:
-        with open(run_dir / "config.toml", "rb") as f:
-            cfg = tomllib.load(f)
-    except (OSError, ValueError):  # unreadable, not TOML or not UTF-8: no walls drawn
+        cfg = read_run_config(run_dir)
+    except GranwarpError:  # missing, unreadable, not TOML or not UTF-8: no walls drawn
         return []
     walls = []
     for w in cfg.get("walls", []) or []:
@@ -218,7 +181,7 @@ def render_frame(
         rest_beams: (B,2) beams of the intact model (total count for the title; damage of old frames).
         data: ``(verts, fields, beams)`` already read for this frame.
     """
-    import matplotlib
+    import matplotlib  # heavy and optional: imported when a picture is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -233,10 +196,10 @@ def render_frame(
     width, height = (int(size[0]), int(size[1]))
     if width < 64 or height < 64:
         raise GranwarpError(f"--size must be at least 64x64 pixels (got {width}x{height})")
-    entries = _pvd_entries(run_dir)
+    entries = pvd_entries(run_dir)
     index = _frame_index(entries, frame, run_dir)
     t, name = entries[index]
-    verts, fields, intact = data if data is not None else read_frame_fields(run_dir / name)
+    verts, fields, intact = data if data is not None else read_frame(run_dir / name)
     n = len(verts)
     if rest_beams is None:
         rest_beams = _rest_beams(run_dir, entries, index, intact)
@@ -368,7 +331,7 @@ def _rest_beams(run_dir, entries, index, intact):
     if not first.is_file():
         return None
     try:
-        return read_frame_fields(first)[2]
+        return read_frame(first).beams
     except GranwarpError:
         return None
 
@@ -393,18 +356,18 @@ def render_run(run_dir, color="grain", beams=False, view="iso", out=None, size=(
     if folder.suffix.lower() == ".png":
         raise GranwarpError(f"--all writes a sequence: --out must be a folder, not {folder}")
     refuse_run_file(folder / f"{color}.mp4", run_dir)
-    entries = _pvd_entries(run_dir)
+    entries = pvd_entries(run_dir)
     lo, hi, vmax = np.full(3, np.inf), np.full(3, -np.inf), 0.0
     ext = [np.inf, -np.inf, np.inf, -np.inf]
     for _, name in entries:  # first pass: one camera box and one speed scale for the whole sequence
-        verts, fields, _ = read_frame_fields(run_dir / name)
+        verts, fields, _ = read_frame(run_dir / name)
         pts = verts.reshape(-1, 3)
         lo, hi = np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
         e = view_extent(pts, view)
         ext = [min(ext[0], e[0]), max(ext[1], e[1]), min(ext[2], e[2]), max(ext[3], e[3])]
         if "velocity" in fields and len(verts):
             vmax = max(vmax, float(np.linalg.norm(np.asarray(fields["velocity"]).reshape(len(verts), -1), axis=1).max()))
-    rest = read_frame_fields(run_dir / entries[0][1])[2]
+    rest = read_frame(run_dir / entries[0][1]).beams
     paths = []
     for k in range(len(entries)):
         path = render_frame(run_dir, k, color, beams, view, folder / f"frame_{k:05d}.png", size, (lo, hi), ext,
@@ -426,53 +389,3 @@ def render_run(run_dir, color="grain", beams=False, view="iso", out=None, size=(
     elif paths and log:
         log("granwarp: MP4 skipped: ffmpeg is not on PATH (the PNG frames are written)")
     return paths, video
-
-
-# ----------------------------------------------------------------------------- command line
-def _parse_size(text):
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise GranwarpError(f"--size must be WIDTHxHEIGHT in pixels, e.g. 1200x900 (got {text!r})") from None
-    return w, h
-
-
-def add_render_parser(subparsers):
-    """Add the ``render`` subcommand to an argparse ``subparsers`` object; returns its parser."""
-    p = subparsers.add_parser(
-        "render",
-        help="PNG pictures of saved frames",
-        description="Draw the blocks of saved frames (frames.pvd) as PNG images: fragment surfaces and crack "
-        "faces, coloured by grain, fragment, damage or speed; --all writes a sequence (and an MP4 with ffmpeg).",
-    )
-    p.add_argument("dir", help="run folder written by 'granwarp run'")
-    which = p.add_mutually_exclusive_group()
-    which.add_argument("--frame", type=int, default=None, metavar="N", help="frame index in frames.pvd (default: last; -1 = last)")
-    which.add_argument("--all", action="store_true", help="every frame, with one camera and colour scale")
-    p.add_argument("--color", "--colour", default="grain", choices=COLORS, help="what the colour shows (default grain)")
-    p.add_argument("--beams", action="store_true", help="overlay the intact beams")
-    p.add_argument("--view", default="iso", choices=tuple(VIEWS), help="camera (default iso)")
-    p.add_argument("--out", default=None, metavar="PNG_OR_DIR",
-                   help="PNG file or folder (default DIR/render; with --all DIR/render/COLOR)")
-    p.add_argument("--size", default="1200x900", metavar="WxH", help="image size in pixels (default 1200x900)")
-    p.set_defaults(func=cmd_render)
-    return p
-
-
-def cmd_render(args) -> int:
-    """Run ``granwarp render``; user mistakes raise :class:`GranwarpError` (one line)."""
-    run_dir = Path(args.dir)
-    if not run_dir.is_dir():
-        raise GranwarpError(f"DIR: run folder not found: {run_dir}")
-    size = _parse_size(args.size)
-
-    def log(text):
-        print(text, file=sys.stderr)
-
-    if args.all:
-        paths, video = render_run(run_dir, args.color, args.beams, args.view, args.out, size, log=log)
-        log(f"granwarp: {len(paths)} images in {paths[0].parent if paths else args.out}" + (f", video {video}" if video else ""))
-    else:
-        path = render_frame(run_dir, args.frame, args.color, args.beams, args.view, args.out, size)
-        log(f"granwarp: wrote {path}")
-    return 0

@@ -98,9 +98,9 @@ def test_resume_after_duration_is_bit_identical(uninterrupted, tmp_path, capsys)
     assert (run_b / "history.csv").read_text().count("time,step") == 1, "one header"
     assert not (run_b / ".checkpoint.npz.abc123.tmp").exists()
     # the frame series goes on: earlier entries kept, numbering continued, times increasing
-    from granwarp.postprocess import _pvd_entries
+    from granwarp.output import pvd_entries
 
-    entries = _pvd_entries(run_b)
+    entries = pvd_entries(run_b)
     names = [name for _, name in entries]
     assert names == [f"frames/frame_{k:05d}.vtu" for k in range(len(names))]
     times = [t for t, _ in entries]

@@ -17,8 +17,7 @@ import granwarp.output
 import granwarp.simulation
 from granwarp import __version__
 from granwarp.cli import main
-from granwarp.output import check_run_folder, clear_run_outputs, read_history
-from granwarp.postprocess import _pvd_entries
+from granwarp.output import check_run_folder, clear_run_outputs, pvd_entries, read_history
 
 # one coarse grain (50 blocks) on a floor, a few steps, frames at the start and the end
 TINY = """
@@ -124,7 +123,7 @@ def test_overwrite_leaves_no_stale_frames(run_dir, tmp_path, capsys):
     new = TINY.replace("duration = 4.0e-7", "duration = 2.0e-7")
     code = main(["run", str(_config(tmp_path, new)), "--out", str(out), "--overwrite", "--quiet"])
     assert code == 0, capsys.readouterr().err
-    listed = sorted(name for _, name in _pvd_entries(out))
+    listed = sorted(name for _, name in pvd_entries(out))
     assert sorted(f"frames/{p.name}" for p in (out / "frames").glob("*.vtu")) == listed and len(listed) == 2
     assert not (out / "sieve_frame_0").exists()
     assert read_history(out / "history.csv")["step"][-1] == 4  # 2e-7 s in 5e-8 s steps
@@ -273,7 +272,7 @@ def test_sieve_default_leaves_the_run_files(run_dir, tmp_path, capsys):
     """Sieve frame 0 and the last frame by default; check DIR/sieve_frame_N and the run's own sieve files unchanged."""
     run = _copy_run(run_dir, tmp_path)
     own = {n: (run / n).read_bytes() for n in ("fragments.csv", "sieve.csv", "sieve.png", "summary.json")}
-    last = len(_pvd_entries(run)) - 1
+    last = len(pvd_entries(run)) - 1
     for args, folder in ((["--frame", "0"], "sieve_frame_0"), ([], f"sieve_frame_{last}")):
         assert main(["sieve", str(run), *args]) == 0
         assert str(run / folder / "sieve.csv") in capsys.readouterr().err
@@ -312,7 +311,7 @@ def test_render_default_goes_to_the_render_folder(run_dir, tmp_path, capsys):
 def test_truncated_frame_is_one_line(run_dir, tmp_path, capsys, command):
     """Give sieve and render a truncated VTU frame; check one error line naming it, exit 2."""
     run = _copy_run(run_dir, tmp_path)
-    frame = run / _pvd_entries(run)[-1][1]
+    frame = run / pvd_entries(run)[-1][1]
     data = frame.read_bytes()
     frame.write_bytes(data[: len(data) // 2])
     code = main([command, str(run)])

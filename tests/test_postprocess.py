@@ -11,16 +11,14 @@ import numpy as np
 import pytest
 
 import helpers  # noqa: F401  (quiet Warp)
+from granwarp.cli.sieve import add_sieve_parser, cmd_sieve
 from granwarp.errors import ConfigError, GranwarpError
-from granwarp.output import write_frame, write_pvd
+from granwarp.output import read_frame, write_frame, write_pvd
 from granwarp.postprocess import (
-    add_sieve_parser,
     analyze_fragments,
-    cmd_sieve,
     fragment_labels,
     grain_size,
     postprocess_run,
-    read_frame,
     sieve_frame,
 )
 
@@ -197,9 +195,9 @@ def test_analyze_fragments_rejects_bad_options(kwargs, needle):
 def test_read_frame_recovers_blocks_grains_and_intact_beams(tmp_path):
     """Check that read_frame gives back the vertices, grains and intact beams written by write_frame."""
     run, verts, grain, beams, intact = make_run(tmp_path)
-    v, g, b = read_frame(run / "frames/frame_00001.vtu")
+    v, fields, b = read_frame(run / "frames/frame_00001.vtu")
     np.testing.assert_array_equal(v, moved(verts, grain))
-    np.testing.assert_array_equal(g, grain)
+    np.testing.assert_array_equal(fields["grain"], grain)
     np.testing.assert_array_equal(b, beams[intact])
 
 

@@ -79,11 +79,11 @@ def test_views_differ(run_dir, tmp_path):
 
 def test_render_all_writes_a_sequence(run_dir, tmp_path):
     """Render every frame with --all and check one PNG per frames.pvd entry."""
-    from granwarp.postprocess import _pvd_entries
+    from granwarp.output import pvd_entries
 
     out = tmp_path / "seq"
     assert main(["render", str(run_dir), "--all", "--color", "velocity", "--out", str(out), "--size", "320x240"]) == 0
-    count = len(_pvd_entries(run_dir))
+    count = len(pvd_entries(run_dir))
     assert count >= 2
     for k in range(count):
         _check_picture(out / f"frame_{k:05d}.png", 320, 240)

@@ -12,6 +12,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..calibration.strength import calibrate_config
+from ..config import MaterialConfig, dumps, load_config
+from ..errors import ConfigError
+from ..warp_config import quiet_warp
+
 
 def add_calibrate_parser(subparsers):
     """Add the ``calibrate`` subcommand to an argparse ``subparsers`` object; returns its parser."""
@@ -35,13 +40,13 @@ def add_calibrate_parser(subparsers):
     p.add_argument("--start", type=float, default=None, metavar="PA", help="first beam tensile strength tried, in Pa (default: the material's tensile_strength)")
     p.add_argument("--no-cache", action="store_true", help="recompute even when a cached result exists")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=cmd_calibrate)
     return p
 
 
 def cmd_calibrate(args) -> int:
-    from .config import MaterialConfig, dumps, load_config
-    from .errors import ConfigError
-
+    """Run ``granwarp calibrate``; user mistakes raise :class:`granwarp.errors.GranwarpError` (one line)."""
+    quiet_warp(args.quiet)
     cfg = load_config(args.config, args.set)
     if args.orientations < 1:
         raise ConfigError(f"--orientations must be at least 1 (got {args.orientations})")
@@ -54,7 +59,6 @@ def cmd_calibrate(args) -> int:
         raise ConfigError(f"--jobs must be at least 1 (got {args.jobs})")
     if args.start is not None and not args.start > 0.0:
         raise ConfigError(f"--start must be a positive beam tensile strength in Pa (got {args.start})")
-    from .calibration.strength import calibrate_config
 
     def log(msg):
         if not args.quiet:

@@ -1,0 +1,7 @@
+"""``python -m granwarp.cli ARGS``: the same as ``granwarp ARGS``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
