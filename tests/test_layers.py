@@ -27,6 +27,9 @@ PENDING = {
     # imports simulation (a leaf module for the version number would cut it)
     ("granwarp.simulation", "granwarp"),
     ("granwarp.checkpoint", "granwarp"),
+    # builder places the box walls (packing.box_walls), packing's deposit damps with the builder's
+    # restitution_damping_ratio (imported in a function)
+    ("granwarp.packing", "granwarp.builder"),
 }
 
 
