@@ -6,12 +6,15 @@ and on CUDA GPUs. Units are SI throughout.
 
 Importing granwarp turns Warp's init banner and module-load lines off (warnings stay); set
 ``GRANWARP_WARP_VERBOSE=1`` in the environment, or ``warp.config.log_level = warp.LOG_INFO`` after the
-import, to see them (:mod:`granwarp.warp_log`).
+import, to see them (:mod:`granwarp.warp_config`).
 """
 
-__version__ = "0.1.0"
+from .version import __version__
+from .warp_config import default_messages
 
-from . import warp_log  # noqa: F401  (first: Warp's banner and module-load lines off, see granwarp.warp_log)
+default_messages()  # first: Warp's banner and module-load lines off (granwarp.warp_config)
+
+# ruff: noqa: E402
 from .builder import Material, ModelBuilder
 from .config import load_config
 from .contact import common_plane, plane_contact

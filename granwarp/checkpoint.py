@@ -50,7 +50,7 @@ import numpy as np
 import tomllib
 import warp as wp
 
-from . import __version__
+from .version import __version__
 from .errors import ConfigError, GranwarpError
 from .output import atomic_write_bytes, atomic_write_text
 

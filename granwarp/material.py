@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 from . import checks as ck
 from .checks import setting
 
@@ -75,3 +77,46 @@ def material_of(obj) -> Material:
     get = obj.get if isinstance(obj, dict) else lambda k, d=None: getattr(obj, k, d)
     defaults = Material()
     return Material(**{k: get(k, getattr(defaults, k)) for k in MATERIAL_FIELDS})
+
+
+def restitution_damping_ratio(e: float) -> float:
+    """Damping ratio of a linear spring-dashpot whose rebound has restitution ``e`` (0 < e <= 1), if it
+    pulled until the overlap is zero (the sphere deposit's law, :mod:`granwarp.packing`)."""
+    if e >= 1.0:
+        return 0.0
+    le = np.log(e)
+    return float(-le / np.sqrt(np.pi**2 + le**2))
+
+
+def energy_dashpot_restitution(factor: float) -> float:
+    """Restitution of a contact whose normal force is ``max(0, F_s (1 + chi d' / v_ref))`` with
+    ``v_ref = sqrt(d'^2 + 2 U / M)`` (``d'`` the approach rate, ``U`` the spring's energy, ``chi`` =
+    ``factor``), for *any* elastic spring ``F_s(d)``: in the variables ``E = M d'^2 / 2 + U`` and
+    ``r = U / E`` the rebound is ``d ln E / dr = -chi s / (1 + chi r s)`` on loading (r: 0 -> 1) and
+    ``chi s / (1 - chi r s)`` on unloading, or ``1 / (1 - r)`` where the force is clamped at zero
+    (``chi s > 1``), with ``s = sqrt(1 - r)``, so ``e^2 = E_end / E_0`` depends on ``chi`` alone."""
+    chi = float(factor)
+    if chi <= 0.0:
+        return 1.0
+    r = np.linspace(0.0, 1.0, 20001)
+    s = np.sqrt(1.0 - r)
+    load = chi * s / (1.0 + chi * r * s)
+    with np.errstate(divide="ignore"):
+        unload = np.where(chi * s <= 1.0, chi * s / np.maximum(1.0 - chi * r * s, 1.0e-300), 1.0 / np.maximum(1.0 - r, 1.0e-300))
+    integral = np.sum(0.5 * (load[1:] + load[:-1] + unload[1:] + unload[:-1]) * np.diff(r))
+    return float(np.exp(-0.5 * integral))
+
+
+def restitution_damping_factor(e: float) -> float:
+    """Damping factor ``chi`` of the contact dashpot for the restitution ``e`` (0 < e <= 1), the
+    inverse of :func:`energy_dashpot_restitution`: 0.2 -> 2.43, 0.5 -> 0.964, 0.8 -> 0.332."""
+    if e >= 1.0:
+        return 0.0
+    e = float(e)
+    lo, hi = 0.0, 1.0
+    while energy_dashpot_restitution(hi) > e:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if energy_dashpot_restitution(mid) > e else (lo, mid)
+    return float(0.5 * (lo + hi))

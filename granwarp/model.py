@@ -36,7 +36,7 @@ class Model:
         ``beam_shear_strength`` (Pa).
     Walls: ``wall_normal`` (W,) unit vec3 into the domain, ``wall_friction`` (W,).
     Contact: ``contact_normal_stiffness`` kn (Pa/m), ``contact_shear_stiffness`` ks (Pa/m),
-    ``contact_damping_ratio`` (from the restitution, :func:`granwarp.builder.restitution_damping_ratio`), ``contact_friction`` (block-block).
+    ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block).
     Measuring points: ``measure_wall`` (P,) int32, ``measure_center`` (P,) vec3, ``measure_radius`` (P,).
     """
 

@@ -89,7 +89,7 @@ def deposit_spheres(
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
     """
-    from .builder import restitution_damping_ratio
+    from .material import restitution_damping_ratio
     from .kernels.deposit import launch_deposit_step
 
     rng = np.random.default_rng(seed)

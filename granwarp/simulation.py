@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from . import __version__
+from .version import __version__
 from . import config as config_mod
 from .builder import ModelBuilder, initial_block_velocities
 from .calibration.cache import resolve_material

@@ -14,8 +14,8 @@ the fragment pair's rigid-body effective mass at the contact point. The dashpot 
 ``chi F_s |v_d| / v_ref`` is the spring force times ``chi`` times the square root of the kinetic share
 of the contact's normal energy. For a body on any elastic spring ``F_s(d)`` (one block face, a
 faceted grain whose contact area grows with the overlap, several blocks at once) the rebound then
-depends on ``chi`` alone (:func:`granwarp.builder.energy_dashpot_restitution`); ``chi`` comes from
-the input restitution by inverting that (:func:`granwarp.builder.restitution_damping_factor`).
+depends on ``chi`` alone (:func:`granwarp.material.energy_dashpot_restitution`); ``chi`` comes from
+the input restitution by inverting that (:func:`granwarp.material.restitution_damping_factor`).
 
 Why the fragment's velocity and mass: a grain lands on one or a few blocks of 1/100 - 1/1000 of its
 mass. A dashpot sized on the block (the previous law, ``2 zeta sqrt(kn A m_block)``) damps the

@@ -23,13 +23,6 @@ SOURCES = {"granwarp": ROOT / "granwarp", "granwarp.kernels": ROOT / "kernels"}
 PENDING = {
     # simulation reads and writes checkpoints, checkpoint rebuilds a Simulation to resume one
     ("granwarp.checkpoint", "granwarp.simulation"),
-    # simulation, checkpoint: ``from . import __version__`` imports the package, whose __init__
-    # imports simulation (a leaf module for the version number would cut it)
-    ("granwarp.simulation", "granwarp"),
-    ("granwarp.checkpoint", "granwarp"),
-    # builder places the box walls (packing.box_walls), packing's deposit damps with the builder's
-    # restitution_damping_ratio (imported in a function)
-    ("granwarp.packing", "granwarp.builder"),
 }
 
 

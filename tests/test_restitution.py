@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import DEVICES
 
-from granwarp.builder import energy_dashpot_restitution, restitution_damping_factor
+from granwarp.material import energy_dashpot_restitution, restitution_damping_factor
 from granwarp.validate import floor_impact, sliding_prediction
 
 SPHERE = dict(diameter=0.04, mesh_size=0.012, after=0.5, dt_safety=0.6)

@@ -18,7 +18,7 @@ import argparse
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from .. import __version__
+from ..version import __version__
 from ..errors import GranwarpError
 from ..output import describe_os_error
 from .calibrate import add_calibrate_parser
