@@ -512,6 +512,53 @@ def test_loop_work_vanishes_unlike_common_plane(device):
     assert np.median(ratios_cp) > 10 * max(ratios)
 
 
+def collide(A, B, d, law, k, v0, dt, t_end, device):
+    """Velocity Verlet (float64) of unit-mass tets B thrown at fixed tets A along -d, rotation locked:
+    returns the final kinetic energies, the largest |E - E0| / E0 on the way (E with the potential k V
+    for the volume law, kinetic alone for the common plane), and which pairs have separated."""
+    n = A.shape[0]
+
+    def force(x):
+        Bx = as32(B + x[:, None, :])
+        if law == "volume":
+            r = tet_overlap(A, Bx, device=device)
+            return k * r["force_b"], k * r["volume"]
+        nrm, depth, _, area = common_plane(A, Bx, device=device)
+        return k * (area * np.maximum(depth, 0))[:, None] * nrm, np.zeros(n)
+
+    x, v = np.zeros((n, 3)), -v0 * d
+    e0 = 0.5 * (v**2).sum(1)
+    F, W = force(x)
+    dev = np.zeros(n)
+    for _ in range(round(t_end / dt)):
+        v += 0.5 * dt * F
+        x += dt * v
+        F, W = force(x)
+        v += 0.5 * dt * F
+        dev = np.maximum(dev, np.abs(0.5 * (v**2).sum(1) + W - e0) / e0)
+    return 0.5 * (v**2).sum(1) / e0, dev, np.all(F == 0, axis=1)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_collision_conserves_energy_unlike_common_plane(device):
+    """Bounce tets off each other with W = k V in velocity Verlet and get the kinetic energy back."""
+    rng = np.random.default_rng(13)
+    A, B = random_tets(rng, 16), random_tets(rng, 16)
+    d = rng.normal(size=(16, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    gap = np.einsum("nki,ni->nk", A, d).max(1) - np.einsum("nki,ni->nk", B, d).min(1) + 5e-3
+    A, B = as32(A), as32(B + gap[:, None, None] * d[:, None, :])  # B 5e-3 beyond A along d
+    ke, dev, out = collide(A, B, d, "volume", 20.0, 0.1, 0.01, 6.0, device)
+    ke_cp, _, out_cp = collide(A, B, d, "common_plane", 20.0, 0.1, 0.01, 6.0, device)
+    print(f"\nvolume law: |KE_end / KE_0 - 1| max {np.abs(ke - 1).max():.1e}, |E - E0| / E0 on the way max "
+          f"{dev.max():.1e}; common plane: |KE_end / KE_0 - 1| median {np.median(np.abs(ke_cp - 1)[out_cp]):.1e} "
+          f"({out_cp.sum()} of 16 separated)")  # fmt: skip
+    assert np.all(out)
+    assert np.abs(ke - 1).max() < 1e-4  # measured 2.4e-6 (dt = 0.01), 5.7e-7 (dt = 0.005)
+    assert dev.max() < 2e-3  # measured 3.0e-4: the O(dt^2) oscillation of Verlet in the contact
+    assert out_cp.sum() >= 2 and np.median(np.abs(ke_cp - 1)[out_cp]) > 100 * np.abs(ke - 1).max()
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_degenerate_inputs_stay_finite(device):
     """Return finite numbers and zero volume for flat and collapsed tets."""
