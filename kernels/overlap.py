@@ -30,8 +30,9 @@ Outputs (struct :class:`Overlap`, per unit stiffness, i.e. for ``W = V``)
 -----------------------------------------------------------------------
 * ``volume`` (m^3) and ``centroid`` (world, m) of the overlap;
 * ``normal``: unit ``S / |S|`` with ``S = (S_A - S_B) / 2`` (the two exact expressions averaged),
-  pointing from A to B; ``area = |S|`` (m^2), the overlap projected on the plane normal to it.  For
-  ``W = k V`` the force on B is ``F_B = k * area * normal`` and on A ``F_A = -F_B``;
+  pointing from A to B; ``area = |S| = |dV/dx_B|`` (m^2): A's part of the overlap's boundary
+  projected on the plane normal to ``S``.  For ``W = k V`` (``k`` in Pa = J/m^3) the force on B is
+  ``F_B = k * area * normal`` (N) and on A ``F_A = -F_B``;
 * ``torque`` (m^3): the torque on B about ``centroid`` per unit ``k``,
   ``-int_{Gamma_B} (x - g) x n dS`` (averaged with the equal ``+int_{Gamma_A} (x - g) x n dS``);
   the torque on A about ``centroid`` is ``-k * torque``.  About any point ``p``:
@@ -68,6 +69,22 @@ Conventions and robustness (float32)
   the one being clipped.
 * Pairs that one face plane separates (all 4 vertices of one tet outside a face plane of the other)
   return the empty result at once.
+
+Accuracy (``tests/test_overlap.py``, float32 against float64 oracles, L = longest edge): volume
+within 1.7e-8 L^3 (relative 5e-7 for V > 1e-3 L^3), ``dV/dx`` within 4e-8 L^2 and ``dV/dtheta``
+within 7e-9 L^3 of float64 central differences, centroid within 1e-6 L (the rounding of 5 mm pairs'
+world coordinates at 0.1 m).  The volume is ill-conditioned only for fat overlaps whose faces nearly
+coincide pairwise (two almost identical tets turned by a small angle ``t`` against each other: the
+crossing lines of nearly coplanar faces are found to ``eps32 L / t``; volume errors 1e-6 / 1e-5 /
+7e-4 L^3 at ``t`` = 1e-2 / 1e-3 / 1e-4); the thin overlap of two nearly coplanar touching faces
+(cracked faces) is not affected, its centroid ``o`` lies in the sliver.
+
+API: :func:`tet_tet_overlap` and :func:`tet_halfspace_overlap` (``@wp.func``, return
+:class:`Overlap`), :func:`overlap_wrench` (force and torques for a stiffness), the batch kernels
+:data:`tet_overlap_kernel` / :data:`halfspace_overlap_kernel` with their launchers
+:func:`launch_tet_overlap` / :func:`launch_halfspace_overlap`, and host wrappers :func:`tet_overlap` /
+:func:`halfspace_overlap` (numpy in, float64 numpy out) for tests and scripts.  Cost on one CPU
+core: 2.1 us per overlapping pair (the common plane: 1.8 us).
 
 Wall (:func:`tet_halfspace_overlap`): the wall is the solid half-space behind the plane through
 ``plane_point`` whose unit normal ``plane_normal`` points into the domain.  A = the wall, B = the tet:
@@ -522,9 +539,9 @@ def tet_halfspace_overlap(
 
 @wp.func
 def overlap_wrench(ov: Overlap, k: float, ca: wp.vec3, cb: wp.vec3):
-    """Force on B and torques on A about ``ca`` and on B about ``cb`` (world points, m) for the
-    potential ``W = k V`` (``k`` in Pa = N/m^2 ... any unit: force = k * m^2, torque = k * m^3);
-    for ``W(V)`` pass ``k = W'(V)``.  Returns ``(force_b, torque_a, torque_b)``; ``force_a = -force_b``."""
+    """Force on B (N) and torques on A about ``ca`` and on B about ``cb`` (world points, m; N m) for
+    the potential ``W = k V`` (``k`` in Pa = J/m^3); for ``W(V)`` pass ``k = W'(V)``.  Returns
+    ``(force_b, torque_a, torque_b)``; the force on A is ``-force_b``."""
     f = (k * ov.area) * ov.normal
     tb = k * ov.torque + wp.cross(ov.centroid - cb, f)
     ta = -k * ov.torque - wp.cross(ov.centroid - ca, f)

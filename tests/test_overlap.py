@@ -344,6 +344,7 @@ def test_force_and_torque_are_volume_gradient_float64(device):
     A, B, kinds = overlap_set(seed=3)
     pick = np.concatenate([np.flatnonzero(kinds == k)[:m] for k, m in (("random", 40), ("deep", 10),
                                                                       ("vertex", 15), ("edge", 15))])  # fmt: skip
+    pick = pick[tet_overlap(A[pick], B[pick], device=device)["volume"][:] > 0]  # overlapping ones
     A, B = A[pick], B[pick]
     # unit scale (the oracle's step h = 1e-5 needs no world offset)
     A, B = A - A.mean(1, keepdims=True), B - A.mean(1, keepdims=True)
