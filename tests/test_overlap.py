@@ -13,13 +13,15 @@ and the derivatives of the volume with respect to the rigid motion of B.  It is 
 3. the work of the force and torque around closed loops of B's pose (zero for a gradient; the
    common-plane law ``A d`` is compared).
 
-Tolerances, relative to the pair size L (longest edge; the random tets have edges ~1, a part of them
-is scaled to 5 mm and placed 0.1 m from the origin).  The oracle gets the kernel's float32 inputs.  The
-kernel works relative to the pair's midpoint; its vertices and clip points carry ~1e-7 L of rounding,
-so the volume is off by ~1e-7 L times the overlap's surface: measured <= 1e-8 L^3 (asserted
-VOL_ATOL = 1e-7 L^3, about eps32 L^3), the first moment (V times the centroid) <= 1e-9 L^4 (asserted
-1e-7 L^4), the vector area ``dV/dx`` <= 1e-6 L^2 against float64 central differences (asserted
-GRAD_ATOL).  Printed with ``pytest -s``.
+Tolerances, relative to the pair size L (longest edge; the random tets have edges ~1, a third of them
+is scaled to 5 mm and placed up to 0.1 m from the origin).  The oracle gets the kernel's float32
+inputs.  The kernel works relative to the pair's midpoint; its vertices and clip points carry ~1e-7 L
+of rounding, so the volume is off by ~1e-7 L times the overlap's surface: measured 1.7e-8 L^3
+(asserted VOL_ATOL = 1e-7 L^3, about eps32 L^3); the first moment V (g - g_ref) 2.4e-9 L^4 beyond the
+rounding of the centroid's world coordinates (asserted 2e-8 L^4 beyond 4 eps32 |g|); dV/dx 4e-8 L^2
+and dV/dtheta 7e-9 L^3 against float64 central differences (asserted 1e-6); against central
+differences of the float32 kernel itself (h = 1e-3 L, noise ~1e-8 L^3 / h and kinks of V'' within
+a step) 9e-5 (asserted 5e-4).  Printed with ``pytest -s``.
 """
 
 import numpy as np
