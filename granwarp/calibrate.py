@@ -46,7 +46,6 @@ import json
 import math
 import os
 import tempfile
-import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,8 +62,6 @@ CALIBRATION_REVISION = 2
 
 #: default cube side in mesh sizes (the interior region then holds several blocks across)
 DEFAULT_SIDE_CELLS = 8.0
-
-_BOX_LOCK = threading.Lock()
 
 
 # --------------------------------------------------------------------------- specimen mesh
@@ -86,7 +83,6 @@ def mesh_box(side: float, mesh_size: float, cache_dir=None) -> TetMesh:
     cached = mesh_mod._read_cache(path, key)
     if cached is not None:
         return cached
-    gmsh = mesh_mod._import_gmsh()
     options = {
         "General.Terminal": 0,
         "General.Verbosity": 0,
@@ -103,26 +99,10 @@ def mesh_box(side: float, mesh_size: float, cache_dir=None) -> TetMesh:
         "Mesh.Optimize": 1,
         "Mesh.ElementOrder": 1,
     }
-    with mesh_mod._GMSH_LOCK, _BOX_LOCK:
-        owns = not gmsh.isInitialized()
-        try:
-            if owns:
-                gmsh.initialize(readConfigFiles=False)
-            for name, value in options.items():
-                gmsh.option.setNumber(name, value)
-            name = f"granwarp_box_{os.getpid()}_{threading.get_ident()}"
-            gmsh.model.add(name)
-            gmsh.model.occ.addBox(0.0, 0.0, 0.0, side, side, side)
-            gmsh.model.occ.synchronize()
-            gmsh.model.mesh.generate(3)
-            node_tags, coords, _ = gmsh.model.mesh.getNodes()
-            _, elem_nodes = gmsh.model.mesh.getElementsByType(4)
-            gmsh.model.remove()
-        except Exception as exc:  # noqa: BLE001  (gmsh raises plain Exception)
-            raise MeshError(f"gmsh failed to mesh the calibration cube (side {side:g} m, mesh size {h:g} m): {mesh_mod._one_line(exc)}") from None
-        finally:
-            if owns and gmsh.isInitialized():
-                gmsh.finalize()
+    # in a child process, like the grains' spheres: Ctrl-C interrupts it (granwarp.mesh._gmsh_in_child)
+    node_tags, coords, elem_nodes = mesh_mod._gmsh_in_child(
+        "box", side, options, f"the calibration cube (side {side:g} m, mesh size {h:g} m)"
+    )
     node_tags = np.asarray(node_tags, dtype=np.int64)
     coords = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
     elem = np.asarray(elem_nodes, dtype=np.int64).reshape(-1, 4)

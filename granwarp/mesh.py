@@ -10,10 +10,12 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
+import json
 import math
 import os
+import subprocess
+import sys
 import tempfile
-import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,9 +37,6 @@ __all__ = [
 
 # Bump when the meshing recipe in _gmsh_sphere changes, so stale caches are not reused.
 _MESHER_REVISION = 1
-
-# gmsh keeps global state; serialize all use of it from this module.
-_GMSH_LOCK = threading.Lock()
 
 
 @dataclass
@@ -222,9 +221,91 @@ def _write_cache(path: Path, key: str, mesh: TetMesh) -> None:
 # --------------------------------------------------------------------------- gmsh
 
 
+#: what the child process of :func:`_gmsh_in_child` runs: ``argv[1]`` is the JSON job (shape, size,
+#: gmsh options, output path, parent pid); it writes the nodes and 4-node tets to the output ``.npz``,
+#: or one line on stderr and exit code 3
+_GMSH_CHILD = r"""
+import json, os, sys
+job = json.loads(sys.argv[1])
+try:  # Linux: die with the parent (PR_SET_PDEATHSIG = 1), so a killed run leaves no mesher behind
+    import ctypes, signal
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))
+except Exception:
+    pass
+if os.getppid() != job["parent"]:
+    sys.exit(4)
+import numpy as np
+try:
+    import gmsh
+except ImportError:  # found by the parent on a path this interpreter does not search
+    sys.path.append(job["gmsh_dir"])
+    import gmsh
+try:
+    gmsh.initialize(readConfigFiles=False, interruptible=True)  # Ctrl-C at a terminal ends this process at once
+except TypeError:  # a gmsh without the argument
+    gmsh.initialize(readConfigFiles=False)
+try:
+    for name, value in job["options"].items():
+        gmsh.option.setNumber(name, value)
+    gmsh.model.add("granwarp")
+    if job["shape"] == "sphere":
+        gmsh.model.occ.addSphere(0.0, 0.0, 0.0, job["size"])
+    else:
+        gmsh.model.occ.addBox(0.0, 0.0, 0.0, job["size"], job["size"], job["size"])
+    gmsh.model.occ.synchronize()
+    gmsh.model.mesh.generate(3)
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    _, elems = gmsh.model.mesh.getElementsByType(4)
+    np.savez(job["out"], tags=np.asarray(tags, dtype=np.int64), coords=np.asarray(coords, dtype=np.float64),
+             elems=np.asarray(elems, dtype=np.int64))
+except Exception as exc:
+    sys.stderr.write(((str(exc).strip() or type(exc).__name__).splitlines() or [""])[0] + "\n")
+    sys.exit(3)
+finally:
+    gmsh.finalize()
+"""
+
+
+def _gmsh_in_child(shape: str, size: float, options: dict, what: str):
+    """Mesh a ``"sphere"`` of radius ``size`` (m, at the origin) or a ``"box"`` ``[0, size]^3`` with gmsh
+    in a child Python process; returns gmsh's ``(node tags, coordinates, tet node tags)`` arrays.
+
+    gmsh meshes in C++ and holds the interpreter, so in-process meshing could not be interrupted (a
+    signal handler runs only when gmsh returns, which for a fine mesh is hours later). Here the
+    caller waits on the child: Ctrl-C or SIGTERM raises at once (KeyboardInterrupt from the default
+    or the CLI's handler), the child is killed, and nothing is cached; the child also dies with its
+    parent (Linux) and keeps gmsh's memory out of the run's process. About 0.3 s of start-up per
+    mesh, only when a mesh is not cached. Raises :class:`MeshError` naming ``what`` when gmsh fails."""
+    gmsh = _import_gmsh()  # the same gmsh for the child (and the same one-line error when there is none)
+    fd, out = tempfile.mkstemp(prefix="granwarp_gmsh_", suffix=".npz")
+    os.close(fd)
+    job = json.dumps({"shape": shape, "size": float(size), "options": options, "out": out, "parent": os.getpid(),
+                      "gmsh_dir": os.path.dirname(os.path.abspath(gmsh.__file__))})
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", _GMSH_CHILD, job], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            _, err = proc.communicate()
+        except BaseException:  # KeyboardInterrupt, SystemExit: stop the mesher, then go on unwinding
+            proc.kill()
+            proc.wait()
+            raise
+        if proc.returncode != 0:
+            lines = err.strip().splitlines()
+            detail = lines[-1].strip() if lines else f"the gmsh process ended with code {proc.returncode}"
+            raise MeshError(f"gmsh failed to mesh {what}: {detail}")
+        with np.load(out, allow_pickle=False) as data:
+            return data["tags"], data["coords"], data["elems"]
+    finally:
+        try:
+            os.unlink(out)
+        except OSError:
+            pass
+
+
 def _gmsh_sphere(radius: float, mesh_size: float) -> TetMesh:
-    """Mesh a solid sphere with gmsh (OpenCASCADE, 3D Delaunay, one thread)."""
-    gmsh = _import_gmsh()
+    """Mesh a solid sphere with gmsh (OpenCASCADE, 3D Delaunay, one thread) in a child process
+    (:func:`_gmsh_in_child`: Ctrl-C interrupts it)."""
     options = {
         "General.Terminal": 0,
         "General.Verbosity": 0,
@@ -244,51 +325,9 @@ def _gmsh_sphere(radius: float, mesh_size: float) -> TetMesh:
         "Mesh.Optimize": 1,
         "Mesh.ElementOrder": 1,
     }
-    with _GMSH_LOCK:
-        owns = not gmsh.isInitialized()
-        saved: dict = {}
-        model = None
-        try:
-            if owns:
-                try:
-                    gmsh.initialize(readConfigFiles=False, interruptible=False)
-                except TypeError:  # gmsh without the interruptible argument
-                    gmsh.initialize(readConfigFiles=False)
-            for name, value in options.items():
-                if not owns:
-                    saved[name] = gmsh.option.getNumber(name)
-                gmsh.option.setNumber(name, value)
-            model = f"granwarp_sphere_{os.getpid()}_{threading.get_ident()}"
-            gmsh.model.add(model)
-            gmsh.model.occ.addSphere(0.0, 0.0, 0.0, radius)
-            gmsh.model.occ.synchronize()
-            gmsh.model.mesh.generate(3)
-            node_tags, coords, _ = gmsh.model.mesh.getNodes()
-            _, elem_nodes = gmsh.model.mesh.getElementsByType(4)  # 4-node tetrahedra
-        except MeshError:
-            raise
-        except Exception as exc:
-            raise MeshError(
-                f"gmsh failed to mesh a sphere of radius {radius:g} m at mesh size {mesh_size:g} m: "
-                f"{_one_line(exc)}"
-            ) from None
-        finally:
-            if gmsh.isInitialized():
-                if model is not None:
-                    try:
-                        gmsh.model.setCurrent(model)
-                        gmsh.model.remove()
-                    except Exception:
-                        pass
-                if owns:
-                    gmsh.finalize()
-                else:
-                    for name, value in saved.items():
-                        try:
-                            gmsh.option.setNumber(name, value)
-                        except Exception:
-                            pass
-
+    node_tags, coords, elem_nodes = _gmsh_in_child(
+        "sphere", radius, options, f"a sphere of radius {radius:g} m at mesh size {mesh_size:g} m"
+    )
     node_tags = np.asarray(node_tags, dtype=np.int64)
     coords = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
     elem_nodes = np.asarray(elem_nodes, dtype=np.int64).reshape(-1, 4)
