@@ -215,7 +215,8 @@ def _boundary_edges(faces):
 
 def settle_grains(points, tets, tet_grain, floor_z: float):
     """Lower each grain rigidly along -z until it rests on the floor plane ``z = floor_z`` or on a
-    grain below it (grains taken from the lowest up; a grain already touching or overlapping stays).
+    grain below it (grains taken from the lowest up, every other grain an obstacle at its current place,
+    so no two grains end up overlapping; a grain already touching or overlapping stays).
 
     Meshed spheres are inscribed polyhedra, so grains placed at their nominal centres have gaps of
     up to ``r (1 - cos(h / 2r))`` at each contact; a pressure plate would first have to close those
@@ -236,13 +237,16 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
     edge_ids = [_boundary_edges(faces[f]) for f in face_ids]
     lo_all = np.array([points[ids].min(axis=0) for ids in point_ids])
     hi_all = np.array([points[ids].max(axis=0) for ids in point_ids])
-    placed = np.zeros(count, dtype=bool)
     for g in np.argsort(lo_all[:, 2], kind="stable"):
         pg = points[point_ids[g]]
         drop = pg[:, 2].min() - floor_z
-        # grains already placed whose xy boxes overlap this one's (any height: a small grain may rest
-        # on the shoulder of a larger one)
-        near = placed & np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
+        # every other grain whose xy box overlaps this one's (any height: a small grain may rest on
+        # the shoulder of a larger one), placed or not: one whose lowest point is higher may still lie
+        # under this grain's shoulder, and lowering through it would leave the two overlapping (it
+        # moves only down later, away from what rests on it); grains wholly above this one's top are no obstacle
+        near = np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
+        near &= lo_all[:, 2] < hi_all[g, 2]
+        near[g] = False
         tris_g = points[faces[face_ids[g]]]
         edges_g = points[edge_ids[g]]
         lo_g = lo_all[g, 2]
@@ -281,5 +285,4 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
             points[point_ids[g], 2] -= drop
             lo_all[g, 2] -= drop
             hi_all[g, 2] -= drop
-        placed[g] = True
     return points
