@@ -63,6 +63,7 @@ RESUME_FREE_KEYS = {
     ("simulation", "device"),
     ("simulation", "output_interval"),
     ("simulation", "cuda_graph"),
+    ("simulation", "max_blocks"),
     ("plate", "stop_force"),
     ("plate", "stop_displacement"),
     ("output", "*"),

@@ -137,6 +137,18 @@ def dt_value(v, key):
     return positive(v, key)
 
 
+def block_count(v, key):
+    """``"auto"`` or a whole number of blocks >= 1 (``2e7`` is taken as 20000000)."""
+    if v == "auto":
+        return v
+    if isinstance(v, str):
+        raise ConfigError(f"{key} must be \"auto\" or a whole number of blocks (got {v!r})")
+    v = _num(v, key)
+    if v < 1.0 or v != math.floor(v):
+        raise ConfigError(f"{key} must be \"auto\" or a whole number of blocks >= 1 (got {v:g})")
+    return int(v)
+
+
 def optional(check):
     def inner(v, key):
         if v is None or v == "auto":
@@ -168,6 +180,9 @@ SCHEMA = {
         "mass_scaling": (positive, 1.0),
         "block_contact": (boolean, True),
         "cuda_graph": (boolean, True),
+        # most blocks (tets) a run may have, checked on an estimate before meshing; "auto": what the
+        # free memory holds (granwarp.scene_checks.default_max_blocks)
+        "max_blocks": (block_count, "auto"),
     },
     "material": {
         "density": (positive, 2400.0),

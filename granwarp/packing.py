@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
+from .scene_checks import neighbour_pairs
 
 #: names of the container walls, in the order :func:`box_walls` returns them
 BOX_WALL_NAMES = ("base", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")
@@ -84,7 +85,8 @@ def deposit_spheres(
     The contact stiffness is chosen so that the weight of the bed's column, shared evenly, would
     squeeze a bottom grain by 1e-3 of its diameter; force chains concentrate the load, and deep beds
     press their most loaded grains 2-3 times deeper (2.3e-3 d into the base for 700 grains of 4 cm:
-    the deepest wall penetration is returned as ``info["max_wall_overlap"]``, m). The step is 0.2 sqrt(m / k) of the lightest
+    the deepest wall penetration is returned as ``info["max_wall_overlap"]``, m, the deepest overlap of two
+    spheres as ``info["max_grain_overlap"]``). The step is 0.2 sqrt(m / k) of the lightest
     grain (a 31st of its contact period). Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
@@ -163,8 +165,11 @@ def deposit_spheres(
         raise ConfigError("the deposit blew up (non-finite positions); check the container and packing.diameters")
     # deepest penetration of a sphere into the base or a side wall (m): what the deposit's spring left
     pressed = np.concatenate([r[:, None] - (centers - lo), (r[:, None] - (hi - centers))[:, :2]], axis=1)
+    # and the deepest overlap of two spheres (m)
+    i, j = neighbour_pairs(centers, r)
+    overlap = r[i] + r[j] - np.linalg.norm(centers[i] - centers[j], axis=1)
     info = {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt,
-            "max_wall_overlap": float(max(0.0, pressed.max()))}
+            "max_wall_overlap": float(max(0.0, pressed.max())), "max_grain_overlap": float(max(0.0, overlap.max(initial=0.0)))}
     return centers, info
 
 

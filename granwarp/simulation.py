@@ -34,6 +34,7 @@ from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .output import HistoryWriter, write_frame, write_json, write_pvd
 from .output import atomic_write_text, have_matplotlib
 from .progress import Progress
+from .scene_checks import GrainShape, check_block_budget, check_scene
 from .solver import Solver
 
 HISTORY_COLUMNS = [
@@ -132,12 +133,16 @@ def grain_layout(cfg: dict):
 def build_grains(cfg: dict):
     """Mesh the template grain(s) and instance them at every center.
 
-    Returns numpy ``points, tets, tet_grain``, the list of one grain id per distinct template (the
-    grains whose beam spectrum stands for all, see :func:`granwarp.builder.critical_time_step`) and
-    the layout dict (``centers``, ``diameters``, ``deposit``: the deposit's figures or None)."""
+    Refuses first, before any deposit or meshing, a model above ``simulation.max_blocks``
+    (:func:`granwarp.scene_checks.check_block_budget`). Returns numpy ``points, tets, tet_grain``,
+    the list of one grain id per distinct template (the grains whose beam spectrum stands for all,
+    see :func:`granwarp.builder.critical_time_step`) and the layout dict (``centers``, ``diameters``,
+    ``deposit``: the deposit's figures or None; for :func:`granwarp.scene_checks.check_scene`:
+    ``positions`` (G, 3) m, the grains' volume centroids after ``grains.settle``, ``quats`` (G, 4),
+    ``shapes`` (one :class:`granwarp.scene_checks.GrainShape` per template) and ``grain_shape`` (G,))."""
     g = cfg["grains"]
+    check_block_budget(cfg)
     centers, diameters, info = grain_layout(cfg)
-    layout = {"centers": centers, "diameters": diameters, "deposit": info}
     count = len(centers)
     rng = np.random.default_rng(cfg["simulation"]["seed"])
     if g["orientation"] == "random":
@@ -145,18 +150,24 @@ def build_grains(cfg: dict):
     else:
         quats = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
     if g["shape"] != "sphere":
-        points, tets, tet_grain = instance_grains(load_mesh(g["mesh_file"]), centers, np.ones(count), quats)
-        return points, tets, tet_grain, [0], layout
-    parts, representatives, offset = [], [], 0
-    for d in np.unique(diameters):
-        ids = np.flatnonzero(diameters == d)
-        p, t, tg = instance_grains(mesh_sphere(float(d), g["mesh_size"]), centers[ids], np.ones(len(ids)), quats[ids])
+        templates = [(load_mesh(g["mesh_file"]), np.arange(count))]
+    else:
+        templates = [(mesh_sphere(float(d), g["mesh_size"]), np.flatnonzero(diameters == d)) for d in np.unique(diameters)]
+    parts, representatives, shapes, offset = [], [], [], 0
+    grain_shape = np.zeros(count, dtype=np.int64)
+    first_point = np.zeros(count, dtype=np.int64)  # one vertex of each grain: how far settling moved it
+    for k, (mesh, ids) in enumerate(templates):
+        p, t, tg = instance_grains(mesh, centers[ids], np.ones(len(ids)), quats[ids])
         parts.append((p, t + offset, ids[tg]))
+        grain_shape[ids] = k
+        first_point[ids] = offset + np.arange(len(ids)) * mesh.point_count
         offset += len(p)
         representatives.append(int(ids[0]))
+        shapes.append(GrainShape.of(mesh))
     points = np.concatenate([p for p, _, _ in parts])
     tets = np.concatenate([t for _, t, _ in parts])
     tet_grain = np.concatenate([tg for _, _, tg in parts])
+    placed = points
     if g["settle"]:
         from .packing import settle_grains
 
@@ -165,6 +176,8 @@ def build_grains(cfg: dict):
         else:
             floor = max(w["point"][2] for w in cfg["walls"] if w["normal"][2] > 0 and w["normal"][0] == 0 and w["normal"][1] == 0)
         points = settle_grains(points, tets, tet_grain, floor)
+    layout = {"centers": centers, "diameters": diameters, "deposit": info, "quats": quats, "shapes": shapes,
+              "grain_shape": grain_shape, "positions": centers + (points[first_point] - placed[first_point])}
     return points, tets, tet_grain, representatives, layout
 
 
@@ -182,7 +195,7 @@ def build_model(cfg: dict, device: str):
     Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
     (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``). ``model.plate_wall``
     and ``model.base_wall`` index them (-1 when absent)."""
-    from .packing import box_walls
+    from .packing import BOX_WALL_NAMES, box_walls
 
     points, tets, tet_grain, representatives, layout = build_grains(cfg)
     sim = cfg["simulation"]
@@ -212,20 +225,6 @@ def build_model(cfg: dict, device: str):
         for name, point, normal in box_walls(box["lower"], box["upper"]):
             names.append(name)
             builder.add_wall(point, normal, box["friction"], name=name, stiffness=box["stiffness"])
-    if box is not None:
-        lo, hi = np.asarray(box["lower"]), np.asarray(box["upper"])
-        # round-off of given centers, or what a deposit's spring left pressed into the walls (about
-        # 1e-3 d, more at the bottom of a deep bed: 2.3e-3 d for 700 grains on an H100)
-        tol = 2e-3 * float(np.max(layout["diameters"]))
-        if layout["deposit"] is not None:
-            tol = max(tol, 1.01 * layout["deposit"]["max_wall_overlap"])
-        outside = np.any(points < lo - tol, axis=1) | np.any(points[:, :2] > hi[:2] + tol, axis=1)
-        if outside.any():
-            p = points[np.argmax(outside)]
-            raise ConfigError(
-                f"a grain reaches outside the container (a vertex at [{p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}] m): "
-                "move grains.centers inside container.lower/upper"
-            )
     plate = cfg["plate"]
     plate_wall = -1
     if plate is not None:
@@ -244,6 +243,8 @@ def build_model(cfg: dict, device: str):
         normal[axis] = -1.0
         plate_wall = builder.add_wall(point, normal, plate["friction"], name="plate", stiffness=plate["stiffness"])
         names.append("plate")
+    check_scene(points, tets, tet_grain, layout, [(w.name, w.point, w.normal) for w in builder.walls],
+                named=cfg["packing"] is None, container=BOX_WALL_NAMES if box is not None else ())
     base_wall = -1
     if "base" in names:
         base_wall = names.index("base")
