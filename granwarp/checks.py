@@ -146,6 +146,18 @@ def dt_value(v, key):
     return positive(v, key)
 
 
+def block_count(v, key):
+    """``"auto"`` or a whole number of blocks >= 1 (``2e7`` is taken as 20000000)."""
+    if v == "auto":
+        return v
+    if isinstance(v, str):
+        raise ConfigError(f"{key} must be \"auto\" or a whole number of blocks (got {v!r})")
+    v = _num(v, key)
+    if v < 1.0 or v != math.floor(v):
+        raise ConfigError(f"{key} must be \"auto\" or a whole number of blocks >= 1 (got {v:g})")
+    return int(v)
+
+
 def zero_if_none(v, key):
     """A number >= 0, with None (from the Python API; TOML has no null) read as 0 (off)."""
     return 0.0 if v is None else non_negative(v, key)

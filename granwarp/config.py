@@ -21,6 +21,7 @@ from pathlib import Path
 
 from .checks import (
     REQUIRED,
+    block_count,
     boolean,
     choice,
     dt_value,
@@ -58,6 +59,10 @@ class SimulationConfig:
     mass_scaling: float = setting(1.0, positive, "", "density scaling factor S (raises the stable step by sqrt(S))")
     block_contact: bool = setting(True, boolean, "", "block-block contact (false: blocks touch walls only)")
     cuda_graph: bool = setting(True, boolean, "", "capture the step as a CUDA graph on GPUs")
+    max_blocks: int | str = setting(
+        "auto", block_count, "",
+        'most blocks (tets) a run may have, checked on an estimate before meshing; "auto": what the free memory holds',
+    )
 
 
 @dataclass(kw_only=True)

@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
+from .scene_checks import neighbour_pairs
 
 #: names of the container walls, in the order :func:`box_walls` returns them
 BOX_WALL_NAMES = ("base", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")
@@ -84,7 +85,8 @@ def deposit_spheres(
     The contact stiffness is chosen so that the weight of the bed's column, shared evenly, would
     squeeze a bottom grain by 1e-3 of its diameter; force chains concentrate the load, and deep beds
     press their most loaded grains 2-3 times deeper (2.3e-3 d into the base for 700 grains of 4 cm:
-    the deepest wall penetration is returned as ``info["max_wall_overlap"]``, m). The step is 0.2 sqrt(m / k) of the lightest
+    the deepest wall penetration is returned as ``info["max_wall_overlap"]``, m, the deepest overlap of two
+    spheres as ``info["max_grain_overlap"]``). The step is 0.2 sqrt(m / k) of the lightest
     grain (a 31st of its contact period). Returns ``(centers (count, 3) m, info)`` with ``info`` holding the simulated
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
@@ -163,8 +165,11 @@ def deposit_spheres(
         raise ConfigError("the deposit blew up (non-finite positions); check the container and packing.diameters")
     # deepest penetration of a sphere into the base or a side wall (m): what the deposit's spring left
     pressed = np.concatenate([r[:, None] - (centers - lo), (r[:, None] - (hi - centers))[:, :2]], axis=1)
+    # and the deepest overlap of two spheres (m)
+    i, j = neighbour_pairs(centers, r)
+    overlap = r[i] + r[j] - np.linalg.norm(centers[i] - centers[j], axis=1)
     info = {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt,
-            "max_wall_overlap": float(max(0.0, pressed.max()))}
+            "max_wall_overlap": float(max(0.0, pressed.max())), "max_grain_overlap": float(max(0.0, overlap.max(initial=0.0)))}
     return centers, info
 
 
@@ -215,7 +220,8 @@ def _boundary_edges(faces):
 
 def settle_grains(points, tets, tet_grain, floor_z: float):
     """Lower each grain rigidly along -z until it rests on the floor plane ``z = floor_z`` or on a
-    grain below it (grains taken from the lowest up; a grain already touching or overlapping stays).
+    grain below it (grains taken from the lowest up, every other grain an obstacle at its current place,
+    so no two grains end up overlapping; a grain already touching or overlapping stays).
 
     Meshed spheres are inscribed polyhedra, so grains placed at their nominal centres have gaps of
     up to ``r (1 - cos(h / 2r))`` at each contact; a pressure plate would first have to close those
@@ -236,13 +242,16 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
     edge_ids = [_boundary_edges(faces[f]) for f in face_ids]
     lo_all = np.array([points[ids].min(axis=0) for ids in point_ids])
     hi_all = np.array([points[ids].max(axis=0) for ids in point_ids])
-    placed = np.zeros(count, dtype=bool)
     for g in np.argsort(lo_all[:, 2], kind="stable"):
         pg = points[point_ids[g]]
         drop = pg[:, 2].min() - floor_z
-        # grains already placed whose xy boxes overlap this one's (any height: a small grain may rest
-        # on the shoulder of a larger one)
-        near = placed & np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
+        # every other grain whose xy box overlaps this one's (any height: a small grain may rest on
+        # the shoulder of a larger one), placed or not: one whose lowest point is higher may still lie
+        # under this grain's shoulder, and lowering through it would leave the two overlapping (it
+        # moves only down later, away from what rests on it); grains wholly above this one's top are no obstacle
+        near = np.all(lo_all[:, :2] <= hi_all[g, :2], axis=1) & np.all(hi_all[:, :2] >= lo_all[g, :2], axis=1)
+        near &= lo_all[:, 2] < hi_all[g, 2]
+        near[g] = False
         tris_g = points[faces[face_ids[g]]]
         edges_g = points[edge_ids[g]]
         lo_g = lo_all[g, 2]
@@ -281,5 +290,4 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
             points[point_ids[g], 2] -= drop
             lo_all[g, 2] -= drop
             hi_all[g, 2] -= drop
-        placed[g] = True
     return points

@@ -26,18 +26,14 @@ Stiffness (:func:`compression_test`, :func:`calibrate_stiffness`)
 from __future__ import annotations
 
 import math
-import os
-import threading
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from .. import geometry
-from .. import mesh as mesh_mod
 from ..builder import beam_local_stiffness
-from ..errors import GranwarpError, MeshError
-from ..mesh import TetMesh, default_cache_dir
+from ..errors import GranwarpError
+from ..mesh import TetMesh, mesh_box
 from .cache import (
     DEFAULT_SIDE_CELLS,
     cache_file,
@@ -46,74 +42,8 @@ from .cache import (
     write_result,
 )
 
-_BOX_LOCK = threading.Lock()
-
 
 # --------------------------------------------------------------------------- specimen mesh
-def mesh_box(side: float, mesh_size: float, cache_dir=None) -> TetMesh:
-    """Tet mesh of a cube of edge ``side`` (m) spanning ``[0, side]^3`` at ``mesh_size`` (m).
-
-    Same gmsh recipe as :func:`granwarp.mesh.mesh_sphere` (fixed sizes, 3D Delaunay, one thread,
-    fixed seed), cached as ``box_<digest>.npz`` in ``cache_dir`` (default: the mesh cache).
-    """
-    side = float(side)
-    h = float(mesh_size)
-    if not (math.isfinite(side) and math.isfinite(h) and 0.0 < h < side):
-        raise MeshError(f"calibration specimen: mesh_size must be positive and below the cube side (got mesh_size={mesh_size!r}, side={side!r})")
-    params = {"shape": "box", "side": repr(side), "mesh_size": repr(h), "gmsh": mesh_mod._gmsh_version(), "revision": mesh_mod._MESHER_REVISION}
-    folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    path, key = mesh_mod._cache_path(folder, "box", params)
-    cached = mesh_mod._read_cache(path, key)
-    if cached is not None:
-        return cached
-    gmsh = mesh_mod._import_gmsh()
-    options = {
-        "General.Terminal": 0,
-        "General.Verbosity": 0,
-        "General.NumThreads": 1,
-        "Mesh.MaxNumThreads1D": 1,
-        "Mesh.MaxNumThreads2D": 1,
-        "Mesh.MaxNumThreads3D": 1,
-        "Mesh.RandomSeed": 1,
-        "Mesh.MeshSizeMin": h,
-        "Mesh.MeshSizeMax": h,
-        "Mesh.MeshSizeFromCurvature": 0,
-        "Mesh.Algorithm": 6,
-        "Mesh.Algorithm3D": 1,
-        "Mesh.Optimize": 1,
-        "Mesh.ElementOrder": 1,
-    }
-    with mesh_mod._GMSH_LOCK, _BOX_LOCK:
-        owns = not gmsh.isInitialized()
-        try:
-            if owns:
-                gmsh.initialize(readConfigFiles=False)
-            for name, value in options.items():
-                gmsh.option.setNumber(name, value)
-            name = f"granwarp_box_{os.getpid()}_{threading.get_ident()}"
-            gmsh.model.add(name)
-            gmsh.model.occ.addBox(0.0, 0.0, 0.0, side, side, side)
-            gmsh.model.occ.synchronize()
-            gmsh.model.mesh.generate(3)
-            node_tags, coords, _ = gmsh.model.mesh.getNodes()
-            _, elem_nodes = gmsh.model.mesh.getElementsByType(4)
-            gmsh.model.remove()
-        except Exception as exc:  # noqa: BLE001  (gmsh raises plain Exception)
-            raise MeshError(f"gmsh failed to mesh the calibration cube (side {side:g} m, mesh size {h:g} m): {mesh_mod._one_line(exc)}") from None
-        finally:
-            if owns and gmsh.isInitialized():
-                gmsh.finalize()
-    node_tags = np.asarray(node_tags, dtype=np.int64)
-    coords = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
-    elem = np.asarray(elem_nodes, dtype=np.int64).reshape(-1, 4)
-    lookup = np.full(int(node_tags.max()) + 1, -1, dtype=np.int64)
-    lookup[node_tags] = np.arange(len(node_tags))
-    points, tets = mesh_mod._drop_unused_points(coords, lookup[elem])
-    result = TetMesh(points, geometry.orient_tets(points, tets))
-    mesh_mod._write_cache(path, key, result)
-    return result
-
-
 # --------------------------------------------------------------------------- lattice and K
 @dataclass
 class Lattice:
