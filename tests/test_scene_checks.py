@@ -285,7 +285,7 @@ def test_refuse_a_too_fine_mesh_before_meshing(monkeypatch):
     message = _refusal(cfg)
     assert time.perf_counter() - t0 < 1.0
     assert "grains.mesh_size" in message and "simulation.max_blocks" in message and "1.83e+07" in message
-    cfg["simulation"]["max_blocks"] = 20_000_000  # an explicit budget takes over from "auto"
+    cfg.simulation.max_blocks = 20_000_000  # an explicit budget takes over from "auto"
     with pytest.raises(AssertionError, match="meshing started"):
         simulation.build_model(cfg, "cpu")
 
@@ -314,8 +314,8 @@ def test_block_estimate_matches_gmsh():
 
 def test_max_blocks_is_validated():
     """Accept "auto" and whole numbers (2e7 as an integer); refuse zero, fractions and words in one line."""
-    assert _config({"centers": [[0, 0, 0.1]]})["simulation"]["max_blocks"] == "auto"
-    assert _config({"centers": [[0, 0, 0.1]]}, simulation={"duration": 1e-5, "max_blocks": 2e7})["simulation"]["max_blocks"] == 20_000_000
+    assert _config({"centers": [[0, 0, 0.1]]}).simulation.max_blocks == "auto"
+    assert _config({"centers": [[0, 0, 0.1]]}, simulation={"duration": 1e-5, "max_blocks": 2e7}).simulation.max_blocks == 20_000_000
     for bad in (0, 1.5, "many", True):
         with pytest.raises(ConfigError, match="simulation.max_blocks"):
             _config({"centers": [[0, 0, 0.1]]}, simulation={"duration": 1e-5, "max_blocks": bad})
