@@ -267,7 +267,8 @@ def device_memory(dev):
 def resumed_simulation(run_dir, device):
     """A Simulation continuing the run in ``run_dir`` from its checkpoint on ``device``, with the plate's
     stop rules lifted (a resume-free change); raises UsageError for a folder that is not a run."""
-    from granwarp.checkpoint import CHECKPOINT_NAME, resume_simulation
+    from granwarp.checkpoint import CHECKPOINT_NAME
+    from granwarp.simulation import resume_simulation
     from granwarp.config import load_config
 
     run_dir = Path(run_dir)

@@ -24,11 +24,13 @@ from .fragments import find_fragments, sieve
 from .mesh import TetMesh, instance_grains, load_mesh, mesh_sphere, random_quaternions
 from .model import Control, Model, State
 from .output import read_history
-from .simulation import RunResult, Simulation
+from .scene import Scene, build_scene
+from .simulation import RunResult, Simulation, resume_simulation
 from .solver import Solver
 
 __all__ = [
     "__version__",
+    "build_scene",
     "ConfigError",
     "Contacts",
     "Control",
@@ -38,6 +40,7 @@ __all__ = [
     "Model",
     "ModelBuilder",
     "RunResult",
+    "Scene",
     "Simulation",
     "Solver",
     "State",
@@ -50,6 +53,7 @@ __all__ = [
     "mesh_sphere",
     "plane_contact",
     "random_quaternions",
+    "resume_simulation",
     "read_history",
     "sieve",
 ]

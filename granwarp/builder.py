@@ -14,7 +14,6 @@ from .mesh import matrix_to_quat
 from .model import Model
 from .packing import box_walls
 
-
 #: walls of one model at most: ``State.block_wall_mask`` keeps one bit per wall in an int32
 MAX_WALLS = 31
 

@@ -4,7 +4,7 @@
 ``output.checkpoint_interval`` s of simulated time, at the first history row after every
 ``output.checkpoint_wall_interval`` s of wall-clock time (default 600 s, so that a run killed hard
 loses at most about ten minutes; 0 turns it off), and at the end of every run (also when the run is
-interrupted). ``granwarp run --resume DIR [--set ...]`` continues from it (:func:`resume_simulation`).
+interrupted). ``granwarp run --resume DIR [--set ...]`` continues from it (:func:`granwarp.simulation.resume_simulation`).
 
 What it holds (npz keys; arrays are plain numpy, no pickles):
 
@@ -50,9 +50,10 @@ import numpy as np
 import tomllib
 import warp as wp
 
-from .version import __version__
+from .config import dumps, validate
 from .errors import ConfigError, GranwarpError
 from .output import atomic_write_bytes, atomic_write_text
+from .version import __version__
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
@@ -140,8 +141,6 @@ def save_checkpoint(path, sim) -> Path:
 
 
 def _config_text(cfg) -> str:
-    from .config import dumps
-
     return dumps(cfg)
 
 
@@ -311,8 +310,6 @@ def load_checkpoint(path, sim, data=None):
 # ----------------------------------------------------------------------------- resuming
 def _normalized(cfg_or_text) -> dict:
     """A resolved config in a canonical form (through TOML and validation) for comparisons."""
-    from .config import dumps, validate
-
     text = cfg_or_text if isinstance(cfg_or_text, str) else dumps(cfg_or_text)
     return validate(tomllib.loads(text)).to_dict()
 
@@ -351,31 +348,6 @@ def _show(v):
 
 def _free_names():
     return sorted(f"{s}.{k}" if k != "*" else f"[{s}]" for s, k in RESUME_FREE_KEYS)
-
-
-def resume_simulation(run_dir, overrides=(), quiet=True):
-    """A :class:`granwarp.simulation.Simulation` ready to continue the run in ``run_dir``.
-
-    The config is ``run_dir/config.toml`` with ``overrides`` (``section.key=value``) applied; it must
-    match the checkpoint's except for :data:`RESUME_FREE_KEYS`. The model is rebuilt from it (same
-    seed and mesh, so the same blocks and beams) and the checkpoint is loaded into it; ``sim.run()``
-    then appends to ``history.csv`` and ``frames.pvd``."""
-    from .config import load_config
-    from .simulation import Simulation
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise GranwarpError(f"--resume: run folder not found: {run_dir}")
-    if not (run_dir / "config.toml").is_file():
-        raise GranwarpError(f"--resume: {run_dir} is not a granwarp run folder (config.toml not found)")
-    path = run_dir / CHECKPOINT_NAME
-    data = read_checkpoint(path)
-    cfg = load_config(run_dir / "config.toml", overrides)
-    check_resume_config(str(data["config"]), cfg, path)
-    sim = Simulation(cfg, out_dir=run_dir, quiet=quiet)
-    load_checkpoint(path, sim, data)
-    sim.resumed = True
-    return sim
 
 
 def trim_history(path, step: int, columns=None) -> int:

@@ -15,9 +15,10 @@ import dataclasses
 import difflib
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import tomllib
 
 from .checks import (
     REQUIRED,
@@ -43,6 +44,7 @@ from .checks import (
 from .errors import ConfigError
 from .material import Material
 from .packing import BOX_WALL_NAMES
+
 
 @dataclass(kw_only=True)
 class SimulationConfig:

@@ -40,6 +40,7 @@ __all__ = [
     "SieveResult",
     "connected_components",
     "find_fragments",
+    "fragment_labels",
     "grain_layers",
     "passes_sieve",
     "sieve",
@@ -367,6 +368,16 @@ def find_fragments(
 # ----------------------------------------------------------------------------------
 # Layers
 # ----------------------------------------------------------------------------------
+
+
+def fragment_labels(block_count, beam_blocks, beam_intact) -> np.ndarray:
+    """(N,) int64 fragment label of every block: connected components over the intact beams.
+
+    Labels are 0..K-1, ordered by the smallest block index of each fragment (the same
+    labels as the ``fragment_block`` of :func:`granwarp.fragments.find_fragments` and the
+    ``id`` column of ``fragments.csv``). Vectorized; cheap enough for every frame.
+    """
+    return connected_components(int(block_count), np.asarray(beam_blocks).reshape(-1, 2), beam_intact)
 
 
 def grain_layers(grain_centers, layers: int = 3, axis: int = 2) -> np.ndarray:

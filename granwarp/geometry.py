@@ -328,3 +328,45 @@ def block_world_vertices(rest_position, rest_vertices, u, q) -> np.ndarray:
     R = quat_to_matrix(np.asarray(q).astype(np.float64))
     x = np.asarray(rest_position, dtype=np.float64) + np.asarray(u).astype(np.float64)
     return x[:, None, :] + np.einsum("nij,nkj->nki", R, rest_vertices)
+
+
+def neighbour_pairs(centers, radii, reach: float = 0.0):
+    """Pairs ``(i, j)`` (two int64 arrays, ``i < j``) of spheres whose centres are closer than
+    ``radii[i] + radii[j] + reach`` (m; ``reach`` may be negative). A hash grid of cells as wide as the
+    largest reach: O(G) work for spheres of similar size, no Python loop over grains or pairs."""
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    empty = np.zeros(0, dtype=np.int64)
+    count = len(c)
+    if count < 2:
+        return empty, empty
+    cell = 2.0 * float(r.max()) + reach
+    if not cell > 0.0:
+        return empty, empty
+    low = c.min(axis=0)
+    cell = max(cell, float(np.ptp(c, axis=0).max()) / 1.0e5)  # keeps the packed cell keys in int64
+    key = np.floor((c - low) / cell).astype(np.int64) + 1
+    dims = key.max(axis=0) + 2
+    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    order = np.argsort(flat, kind="stable")
+    keys = flat[order]
+    ids = np.arange(count, dtype=np.int64)
+    first, second = [], []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                near = flat + (dx * dims[1] + dy) * dims[2] + dz
+                lo = np.searchsorted(keys, near, side="left")
+                n = np.searchsorted(keys, near, side="right") - lo
+                if not n.any():
+                    continue
+                i = np.repeat(ids, n)
+                j = order[np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+                keep = i < j
+                first.append(i[keep])
+                second.append(j[keep])
+    if not first:
+        return empty, empty
+    i, j = np.concatenate(first), np.concatenate(second)
+    close = np.linalg.norm(c[i] - c[j], axis=1) < r[i] + r[j] + reach
+    return i[close], j[close]

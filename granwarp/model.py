@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from .geometry import quat_to_matrix
+
 
 class Model:
     """Everything that does not change during a run, built by :class:`granwarp.ModelBuilder`.
@@ -112,7 +114,7 @@ class State:
         energy of the beams at the step they broke; the Coulomb slip of the contacts).
       - Energy budget accumulators, float64 J, booked on the device every step (each thread adds to
         the bin of the block or beam it owns, so there is no contended atomic; only the sums mean
-        something, :func:`granwarp.simulation.energy_budget` takes them at output):
+        something, :func:`granwarp.diagnostics.energy_budget` takes them at output):
         ``block_energy_damping`` (N,) work taken by Cundall local damping (force and torque, on the
         mid-step velocities relative to the rig's reference field), ``block_work_damping_reference``
         (N,) the work the local damping force does along that field (any sign; see
@@ -206,8 +208,6 @@ class State:
     def set_velocities(self, model: Model, velocity, angular_velocity):
         """Set block velocities (N,3) m/s and angular velocities (N,3) rad/s (world frame) from numpy,
         with the matching angular momenta for the current orientations."""
-        from .mesh import quat_to_matrix
-
         w = np.asarray(angular_velocity, dtype=np.float64).reshape(-1, 3)
         R = quat_to_matrix(self.block_orientation.numpy().astype(np.float64))
         inertia = model.host["block_inertia"] * model.mass_scaling

@@ -14,7 +14,9 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
-from .scene_checks import neighbour_pairs
+from .geometry import boundary_faces, neighbour_pairs
+from .kernels.deposit import launch_deposit_step
+from .material import restitution_damping_ratio
 
 #: names of the container walls, in the order :func:`box_walls` returns them
 BOX_WALL_NAMES = ("base", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")
@@ -91,9 +93,6 @@ def deposit_spheres(
     time (s), steps and the final kinetic energy ratio. Raises ConfigError when the spheres have not
     settled within ``max_time`` of simulated time.
     """
-    from .material import restitution_damping_ratio
-    from .kernels.deposit import launch_deposit_step
-
     rng = np.random.default_rng(seed)
     d = np.asarray(diameters, dtype=np.float64)
     count = len(d)
@@ -228,8 +227,6 @@ def settle_grains(points, tets, tet_grain, floor_z: float):
     gaps dynamically. ``points`` (P, 3) m is returned as a new array; the vertical contact search
     casts rays from one grain's vertices onto the other's boundary triangles and back.
     """
-    from .geometry import boundary_faces
-
     points = np.array(points, dtype=np.float64)
     tets = np.asarray(tets)
     grain_of_point = np.full(len(points), -1, dtype=np.int64)

@@ -7,7 +7,7 @@ beams, fragment measures, sieving, writers) to the rest of granwarp:
   writes ``fragments.csv``, ``sieve.csv`` and ``sieve.png``;
 * :func:`postprocess_run` does the same for a finished
   :class:`granwarp.simulation.Simulation` and also returns the per-block fragment
-  labels (for a ``fragment`` cell field in the frames, see :func:`fragment_labels`);
+  labels (for a ``fragment`` cell field in the frames, see :func:`granwarp.fragments.fragment_labels`);
 * :func:`sieve_frame` rebuilds everything from a saved run folder (``config.toml``,
   ``frames.pvd`` and the VTU frames, read by :mod:`granwarp.output`), which is what
   ``granwarp sieve DIR`` runs (:mod:`granwarp.cli.sieve`).
@@ -29,14 +29,20 @@ from .errors import ConfigError, GranwarpError
 from .fragments import (
     DEFAULT_APERTURES_MM,
     SIEVE_RULES,
-    connected_components,
     find_fragments,
+    fragment_labels,
     grain_layers,
     sieve,
     sieve_summary,
 )
 from .geometry import block_world_vertices, tet_volume
-from .output import have_matplotlib, pvd_entries, read_frame, read_run_config, refuse_run_file
+from .output import (
+    have_matplotlib,
+    pvd_entries,
+    read_frame,
+    read_run_config,
+    refuse_run_file,
+)
 from .reports import plot_sieve, write_fragments_csv, write_sieve_csv
 
 __all__ = [
@@ -99,16 +105,6 @@ def grain_size(block_vertices, block_grain) -> np.ndarray:
     size = np.zeros(g)
     size[frags.grain] = frags.dimensions[:, 0]
     return size
-
-
-def fragment_labels(block_count, beam_blocks, beam_intact) -> np.ndarray:
-    """(N,) int64 fragment label of every block: connected components over the intact beams.
-
-    Labels are 0..K-1, ordered by the smallest block index of each fragment (the same
-    labels as the ``fragment_block`` of :func:`granwarp.fragments.find_fragments` and the
-    ``id`` column of ``fragments.csv``). Vectorized; cheap enough for every frame.
-    """
-    return connected_components(int(block_count), np.asarray(beam_blocks).reshape(-1, 2), beam_intact)
 
 
 def _apertures_m(apertures_mm, name="apertures_mm") -> np.ndarray:

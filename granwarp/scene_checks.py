@@ -38,8 +38,8 @@ import numpy as np
 import warp as wp
 
 from .errors import ConfigError
-from .geometry import boundary_faces
-from .mesh import load_mesh, quat_to_matrix
+from .geometry import boundary_faces, neighbour_pairs, quat_to_matrix
+from .mesh import load_mesh
 
 #: starting overlaps (m) below this fraction of the largest grain size are accepted
 OVERLAP_TOLERANCE = 2.0e-3
@@ -153,48 +153,6 @@ def check_block_budget(cfg: dict) -> int:
 
 
 # --------------------------------------------------------------------------- geometry
-
-
-def neighbour_pairs(centers, radii, reach: float = 0.0):
-    """Pairs ``(i, j)`` (two int64 arrays, ``i < j``) of spheres whose centres are closer than
-    ``radii[i] + radii[j] + reach`` (m; ``reach`` may be negative). A hash grid of cells as wide as the
-    largest reach: O(G) work for spheres of similar size, no Python loop over grains or pairs."""
-    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    r = np.asarray(radii, dtype=np.float64).reshape(-1)
-    empty = np.zeros(0, dtype=np.int64)
-    count = len(c)
-    if count < 2:
-        return empty, empty
-    cell = 2.0 * float(r.max()) + reach
-    if not cell > 0.0:
-        return empty, empty
-    low = c.min(axis=0)
-    cell = max(cell, float(np.ptp(c, axis=0).max()) / 1.0e5)  # keeps the packed cell keys in int64
-    key = np.floor((c - low) / cell).astype(np.int64) + 1
-    dims = key.max(axis=0) + 2
-    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
-    order = np.argsort(flat, kind="stable")
-    keys = flat[order]
-    ids = np.arange(count, dtype=np.int64)
-    first, second = [], []
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dz in (-1, 0, 1):
-                near = flat + (dx * dims[1] + dy) * dims[2] + dz
-                lo = np.searchsorted(keys, near, side="left")
-                n = np.searchsorted(keys, near, side="right") - lo
-                if not n.any():
-                    continue
-                i = np.repeat(ids, n)
-                j = order[np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
-                keep = i < j
-                first.append(i[keep])
-                second.append(j[keep])
-    if not first:
-        return empty, empty
-    i, j = np.concatenate(first), np.concatenate(second)
-    close = np.linalg.norm(c[i] - c[j], axis=1) < r[i] + r[j] + reach
-    return i[close], j[close]
 
 
 def _chunks(total: int, width: int, budget: int = 1_000_000):
@@ -350,7 +308,7 @@ def check_scene(points, tets, tet_grain, layout: dict, walls, named: bool = True
     """Refuse (:class:`ConfigError`, one line naming the grains or the wall and the depth in m) a scene
     whose meshed grains start deeper than the tolerance (:func:`overlap_tolerances`) in a wall or in
     each other. ``walls``: ``(name, point, normal)`` of every wall, the container's and the plate
-    included; ``layout``: what :func:`granwarp.simulation.build_grains` returns (``positions``,
+    included; ``layout``: what :func:`granwarp.scene.build_grains` returns (``positions``,
     ``quats``, ``shapes``, ``grain_shape``, ``deposit``); ``named``: the grains are
     ``grains.centers`` (the message names the entries); ``container``: the names of the container's
     walls (the message says to move the grain inside it)."""

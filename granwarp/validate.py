@@ -16,8 +16,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import warp as wp
 
+from . import config as config_mod
+from .builder import ModelBuilder
 from .errors import GranwarpError
+from .geometry import quat_to_matrix
+from .material import Material
+from .scene import build_grains
+from .simulation import Simulation
+from .solver import Solver
 
 
 @dataclass
@@ -58,8 +66,6 @@ def grain_motion(model, state):
     """Centre of mass (m), its velocity (m/s), the rigid-body angular velocity (rad/s, from the
     total angular momentum about the centre) and the inertia tensor about the centre (kg m^2) of
     all blocks together (float64 numpy)."""
-    from .mesh import quat_to_matrix
-
     h = model.host
     m = h["block_mass"]
     x = h["block_rest_position"] + state.block_displacement.numpy().astype(np.float64)
@@ -84,9 +90,6 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
     material's ``0.1 young / h``); ``dt_safety`` the step as a fraction of the critical one (None:
     the configuration's default). Runs until the floor force has been zero for ``after`` contact
     durations after the contact (the internal vibration is then sampled over several periods)."""
-    from . import config as config_mod
-    from .simulation import Simulation, build_grains
-
     velocity = np.asarray(velocity, dtype=np.float64)
     if not velocity[2] < 0.0:
         raise GranwarpError(f"velocity must point down onto the floor (z < 0), got {velocity.tolist()}")
@@ -146,11 +149,6 @@ def block_impact(restitution=0.5, speed=1.0, side=0.01, young=30.0e9, device="cp
     """Rebound/arrival speed ratio of one rigid tetrahedral block (a regular tet of edge ``side`` m,
     one face down, flat on the floor) arriving at ``speed`` m/s: the contact law's own restitution
     (Chung & Ooi 2011 test 3 for the law itself). Returns (measured e, contact steps)."""
-    import warp as wp
-
-    from .builder import Material, ModelBuilder
-    from .solver import Solver
-
     a = side
     base = np.array([[0.0, 0.0, 0.0], [a, 0.0, 0.0], [0.5 * a, 0.5 * np.sqrt(3.0) * a, 0.0]])
     apex = np.array([[0.5 * a, np.sqrt(3.0) * a / 6.0, np.sqrt(2.0 / 3.0) * a]])

@@ -6,8 +6,8 @@ from helpers import DEVICES, momenta
 
 from granwarp.builder import Material, ModelBuilder
 from granwarp.contacts import Contacts
+from granwarp.diagnostics import diagnostics
 from granwarp.mesh import instance_grains, mesh_sphere, random_quaternions
-from granwarp.simulation import diagnostics
 from granwarp.solver import Solver
 
 
@@ -97,8 +97,9 @@ def test_stack_of_three_grains_rests(tmp_path):
     and stay: over the next 10^5 steps their centres move less than 1e-3 of the mesh size, no
     overlap (block-block or block-floor) grows by more than 1% and no beam breaks."""
     from granwarp.config import load_config
+    from granwarp.diagnostics import block_world_vertices
     from granwarp.mesh import mesh_sphere
-    from granwarp.simulation import Simulation, block_world_vertices
+    from granwarp.simulation import Simulation
 
     path = tmp_path / "stack.toml"
     path.write_text(STACK)

@@ -138,7 +138,7 @@ def test_beam_parameters_replace_the_material_ones(device):
 def test_calibrated_without_cache_is_a_config_error(cache):
     """Check that calibrated = true with nothing cached fails with a one-line hint to calibrate."""
     from granwarp.config import validate
-    from granwarp.simulation import build_model
+    from granwarp.scene import build_model
 
     cfg = validate({"simulation": {"duration": 1e-4}, "material": {"calibrated": True}, "grains": {"mesh_size": 0.015, "centers": [[0, 0, 0.03]]}})
     with pytest.raises(ConfigError, match="granwarp calibrate"):
@@ -150,7 +150,7 @@ def test_cli_writes_a_runnable_calibrated_config(tmp_path, cache):
     calibration and that it loads and builds."""
     from granwarp.cli import main
     from granwarp.config import load_config
-    from granwarp.simulation import build_model
+    from granwarp.scene import build_model
 
     src = tmp_path / "in.toml"
     src.write_text('[simulation]\nduration = 1e-4\n[material]\npoisson = 0.22\n[grains]\ndiameter = 0.04\nmesh_size = 0.015\ncenters = [[0.0, 0.0, 0.03]]\n')
@@ -172,7 +172,7 @@ def test_shipped_calibration_serves_an_empty_cache(cache):
 
     from granwarp.calibration.cache import PACKAGED_CALIBRATIONS
     from granwarp.config import validate
-    from granwarp.simulation import build_model
+    from granwarp.scene import build_model
 
     entries = json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"]
     strength = next(e for e in entries if e["kind"] == "strength" and e["params"]["mesh_size"] == 0.01)

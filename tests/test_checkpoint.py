@@ -15,11 +15,12 @@ import pytest
 from helpers import DEVICES
 
 from granwarp import checkpoint as ck
+from granwarp import simulation as simulation_mod
 from granwarp.cli import main
 from granwarp.config import load_config
 from granwarp.errors import ConfigError, GranwarpError
 from granwarp.output import read_history
-from granwarp.simulation import Simulation
+from granwarp.simulation import Simulation, resume_simulation
 
 SCENE = """
 [simulation]
@@ -130,7 +131,7 @@ def test_stop_between_chunks_then_resume_is_bit_identical(uninterrupted, tmp_pat
     assert sim.redos == 0 and stopped == position[0]
     assert stopped % EVERY != 0, "the stop falls between history rows, where only a chunk ends"
     assert read_history(tmp_path / "C" / "history.csv")["step"][-1] < stopped
-    resumed = ck.resume_simulation(tmp_path / "C")
+    resumed = resume_simulation(tmp_path / "C")
     assert resumed.step_count == stopped
     assert not resumed.run().interrupted
     _assert_same_run(uninterrupted, tmp_path / "C")
@@ -167,7 +168,7 @@ def test_checkpoints_at_the_interval(tmp_path, monkeypatch):
         written.append(sim.step_count)
         return save(path, sim)
 
-    monkeypatch.setattr(ck, "save_checkpoint", spy)
+    monkeypatch.setattr(simulation_mod, "save_checkpoint", spy)
     text = SCENE.replace("duration = 2.0e-5", "duration = 4.0e-6").replace("output_interval = 5.0e-6", "output_interval = 1.0e-6")
     text = text.replace("frames = 4", "frames = 0\ncheckpoint_interval = 1.4e-6")
     Simulation(load_config(_config(tmp_path, text)), out_dir=tmp_path / "run").run()
@@ -188,7 +189,7 @@ def test_wall_clock_checkpoints_fall_on_history_rows_and_keep_the_run_exact(unin
         written.append(ck.read_checkpoint(path)["extra"]["step"])
         return out
 
-    monkeypatch.setattr(ck, "save_checkpoint", spy)
+    monkeypatch.setattr(simulation_mod, "save_checkpoint", spy)
     cfg = load_config(_config(tmp_path), ["output.checkpoint_wall_interval=1e-9"])
     Simulation(cfg, out_dir=tmp_path / "D").run()
     assert written == [EVERY, 2 * EVERY, 3 * EVERY, STEPS]
@@ -206,7 +207,7 @@ def test_wall_clock_checkpoints_default_and_off(tmp_path, monkeypatch):
         written.append(sim.step_count)
         return save(path, sim)
 
-    monkeypatch.setattr(ck, "save_checkpoint", spy)
+    monkeypatch.setattr(simulation_mod, "save_checkpoint", spy)
     text = SCENE.replace("duration = 2.0e-5", "duration = 4.0e-6").replace("output_interval = 5.0e-6", "output_interval = 1.0e-6")
     cfg = load_config(_config(tmp_path, text.replace("frames = 4", "frames = 0")), ["output.checkpoint_wall_interval=0"])
     Simulation(cfg, out_dir=tmp_path / "run").run()

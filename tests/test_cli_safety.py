@@ -17,7 +17,12 @@ import granwarp.output
 import granwarp.simulation
 from granwarp import __version__
 from granwarp.cli import main
-from granwarp.output import check_run_folder, clear_run_outputs, pvd_entries, read_history
+from granwarp.output import (
+    check_run_folder,
+    clear_run_outputs,
+    pvd_entries,
+    read_history,
+)
 
 # one coarse grain (50 blocks) on a floor, a few steps, frames at the start and the end
 TINY = """
@@ -76,7 +81,7 @@ def no_build(monkeypatch):
     def build(*args, **kwargs):
         raise AssertionError("the model was built before the --out folder was checked")
 
-    monkeypatch.setattr(granwarp.simulation, "build_model", build)
+    monkeypatch.setattr(granwarp.simulation, "build_scene", build)
 
 
 # ----------------------------------------------------------------------------- run --out onto a run

@@ -1,17 +1,16 @@
 """The crush rig: container walls, deposit packing, settling, the pressure plate and its stop rules."""
 
-import json
 import textwrap
 
 import numpy as np
 import pytest
+from helpers import CRUSH
 
 import granwarp as gw
 from granwarp.cli import main
 from granwarp.contact import common_plane
 from granwarp.packing import assign_diameters, box_walls, deposit_spheres
-from granwarp.simulation import build_grains
-from helpers import CRUSH
+from granwarp.scene import build_grains
 
 
 def _config(tmp_path, text, overrides=()):
@@ -259,7 +258,7 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     """Check that a crush stopped half-way and resumed from its checkpoint equals the uninterrupted run
     (plate position, load peak, plate work, stop trigger and every other state array), also when
     the checkpoint falls inside the plate's speed ramp."""
-    from granwarp import checkpoint as ck
+    from granwarp.simulation import resume_simulation
 
     over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5",
             f"plate.ramp_time={ramp}"]
@@ -269,7 +268,7 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     assert sa["peak_plate_force"] > 10.0  # the plate is loading the grains
     cfg_b = _config(tmp_path, CRUSH, over + ["simulation.duration=6.0e-4"])
     gw.Simulation(cfg_b, out_dir=tmp_path / "B").run()
-    b = ck.resume_simulation(tmp_path / "B", overrides=["simulation.duration=1.2e-3"])
+    b = resume_simulation(tmp_path / "B", overrides=["simulation.duration=1.2e-3"])
     sb = b.run().summary
     assert sb["steps"] == sa["steps"] == 2000
     for name in a.state.array_names:
@@ -286,6 +285,7 @@ def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
     import shutil
 
     from granwarp import checkpoint as ck
+    from granwarp.simulation import resume_simulation
 
     over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
     a = gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"]), out_dir=tmp_path / "A")
@@ -298,7 +298,7 @@ def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
     del data["state/block_wall_mask"]
     data["format_version"] = np.array(4, dtype=np.int64)
     np.savez(tmp_path / "B4" / ck.CHECKPOINT_NAME, **data)
-    b = ck.resume_simulation(tmp_path / "B4", overrides=["simulation.duration=1.2e-3"])
+    b = resume_simulation(tmp_path / "B4", overrides=["simulation.duration=1.2e-3"])
     b.run()
     for name in a.state.array_names:
         np.testing.assert_array_equal(getattr(b.state, name).numpy(), getattr(a.state, name).numpy(), err_msg=name)

@@ -1,6 +1,6 @@
 """Energy budget: the work of the walls and gravity against kinetic, elastic and dissipated energy.
 
-What the budget is: :func:`granwarp.simulation.energy_budget` (docs/physics.md, "Energy budget").
+What the budget is: :func:`granwarp.diagnostics.energy_budget` (docs/physics.md, "Energy budget").
 """
 
 import textwrap
@@ -11,7 +11,12 @@ from helpers import CRUSH, DEVICES, bipyramid
 
 import granwarp as gw
 from granwarp.builder import Material, ModelBuilder, initial_block_velocities
-from granwarp.simulation import BUDGET_TERMS, diagnostics, energy_budget, energy_reference
+from granwarp.diagnostics import (
+    BUDGET_TERMS,
+    diagnostics,
+    energy_budget,
+    energy_reference,
+)
 from granwarp.solver import Solver
 
 G = 9.81

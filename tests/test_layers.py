@@ -20,10 +20,8 @@ SOURCES = {"granwarp": ROOT / "granwarp", "granwarp.kernels": ROOT / "kernels"}
 #: Edges ``(importer, imported)`` of circles between modules outside the command line and the
 #: post-processing layer, kept out of the check until those modules are reworked; each one must still
 #: exist (drop it from here once it is gone).
-PENDING = {
-    # simulation reads and writes checkpoints, checkpoint rebuilds a Simulation to resume one
-    ("granwarp.checkpoint", "granwarp.simulation"),
-}
+#: edges that close a circle and are still to be cut (none: keep it empty)
+PENDING: set = set()
 
 
 def module_files() -> dict[str, Path]:

@@ -7,10 +7,10 @@ import itertools
 import json
 import textwrap
 
+import helpers  # noqa: F401  (quiet Warp)
 import numpy as np
 import pytest
 
-import helpers  # noqa: F401  (quiet Warp)
 from granwarp.cli.sieve import add_sieve_parser, cmd_sieve
 from granwarp.errors import ConfigError, GranwarpError
 from granwarp.output import read_frame, write_frame, write_pvd

@@ -17,11 +17,12 @@ from helpers import DEVICES
 
 import granwarp as gw
 import granwarp.mesh as mesh_mod
+from granwarp import scene
 from granwarp import scene_checks as sc
-from granwarp import simulation
 from granwarp.cli import main
 from granwarp.config import validate
 from granwarp.errors import ConfigError
+from granwarp.geometry import neighbour_pairs
 from granwarp.mesh import instance_grains, mesh_sphere
 from granwarp.packing import settle_grains
 
@@ -38,7 +39,7 @@ def _config(grains, walls=FLOOR, **sections):
 
 def _refusal(cfg, device="cpu"):
     with pytest.raises(ConfigError) as info:
-        simulation.build_model(cfg, device)
+        scene.build_model(cfg, device)
     message = str(info.value)
     assert "\n" not in message
     return message
@@ -62,7 +63,7 @@ def no_finalize(monkeypatch):
     def finalize(self, device="cpu"):
         raise _Built
 
-    monkeypatch.setattr(simulation.ModelBuilder, "finalize", finalize)
+    monkeypatch.setattr(scene.ModelBuilder, "finalize", finalize)
 
 
 def _cube_file(tmp_path, side=0.02, cells=3):
@@ -123,7 +124,7 @@ def test_refuse_mesh_file_cube_dipping_into_the_floor_under_random_orientation(t
     assert 0.001 < _depth(message) < 0.0074  # at most the half diagonal minus the half side
     for extra in ({"orientation": "identity"}, {"centers": [[0.0, 0.0, 0.0175]]}):
         with pytest.raises(_Built):
-            simulation.build_model(_config({**grains, **extra}), "cpu")
+            scene.build_model(_config({**grains, **extra}), "cpu")
 
 
 def test_refuse_cubes_that_overlap_and_accept_cubes_that_touch(tmp_path, no_finalize):
@@ -136,7 +137,7 @@ def test_refuse_cubes_that_overlap_and_accept_cubes_that_touch(tmp_path, no_fina
     tilted = _config({**grains, "orientation": "random", "centers": [[0.0, 0.0, 0.05], [0.0201, 0.0, 0.05]]})
     assert 1e-3 < _depth(_refusal(tilted)) < 0.0074
     with pytest.raises(_Built):
-        simulation.build_model(_config({**grains, "centers": [[0.0, 0.0, 0.0101], [0.0201, 0.0, 0.0101]]}), "cpu")
+        scene.build_model(_config({**grains, "centers": [[0.0, 0.0, 0.0101], [0.0201, 0.0, 0.0101]]}), "cpu")
 
 
 def test_refuse_grain_outside_the_container_and_through_the_plate():
@@ -155,7 +156,7 @@ def test_settle_checks_after_settling_and_does_not_lift_grains(no_finalize):
     grain half in the floor (settling only lowers grains)."""
     stack = {"centers": [[0.0, 0.0, 0.03], [0.0, 0.0, 0.08]], "settle": True}
     with pytest.raises(_Built):
-        simulation.build_model(_config(stack), "cpu")
+        scene.build_model(_config(stack), "cpu")
     assert "'floor'" in _refusal(_config({"centers": [[0.0, 0.0, 0.01]], "settle": True}))
 
 
@@ -186,7 +187,7 @@ def test_examples_and_a_deposit_pass_the_scene_checks(tmp_path, monkeypatch, dev
         built.append(len(self._points))
         raise _Built
 
-    monkeypatch.setattr(simulation.ModelBuilder, "finalize", finalize)
+    monkeypatch.setattr(scene.ModelBuilder, "finalize", finalize)
     for path in sorted(EXAMPLES.glob("*.toml")):
         if path.stem == "crush1000":
             over = ["packing.count=40", "container.upper=[0.16, 0.16, 1.0]"]
@@ -194,7 +195,7 @@ def test_examples_and_a_deposit_pass_the_scene_checks(tmp_path, monkeypatch, dev
             over = []
         cfg = gw.load_config(path, overrides=over + [f'simulation.device="{device}"'])
         with pytest.raises(_Built):
-            simulation.build_model(cfg, device)
+            scene.build_model(cfg, device)
     assert len(built) == len(list(EXAMPLES.glob("*.toml")))
 
 
@@ -211,7 +212,7 @@ def test_accept_spheres_placed_by_nominal_radii_within_the_faceting(no_finalize)
     """Accept coarse spheres 1.5 mm closer than their diameter (their facets overlap by 0.13 mm, under
     2% of the mesh size); refuse them 3 mm closer."""
     with pytest.raises(_Built):
-        simulation.build_model(_config({"centers": [[-0.0192, 0.0, 0.1], [0.0192, 0.0, 0.103]]}, simulation={"duration": 1e-5, "seed": 2}), "cpu")
+        scene.build_model(_config({"centers": [[-0.0192, 0.0, 0.1], [0.0192, 0.0, 0.103]]}, simulation={"duration": 1e-5, "seed": 2}), "cpu")
     assert "grains 0 and 1" in _refusal(_config({"centers": [[-0.0185, 0.0, 0.1], [0.0185, 0.0, 0.103]]}))
 
 
@@ -225,7 +226,7 @@ def test_overlap_check_of_a_thousand_grains_is_fast():
     centers = 0.04 * np.stack([k % 10, (k // 10) % 10, k // 100], axis=1).astype(float)
     quats = mesh_mod.random_quaternions(1000, np.random.default_rng(0))
     t0 = time.perf_counter()
-    assert len(sc.neighbour_pairs(centers, np.full(1000, shape.outer), -1e-6)[0]) == 2700
+    assert len(neighbour_pairs(centers, np.full(1000, shape.outer), -1e-6)[0]) == 2700
     i, j, depth = sc.grain_overlaps(centers, np.zeros(1000, int), [shape], quats, 1e-6)
     assert len(depth) == 0, depth.max()
     seconds = time.perf_counter() - t0
@@ -241,7 +242,7 @@ def test_neighbour_pairs_match_all_pairs():
     centers = rng.random((300, 3)) * [1.0, 0.5, 2.0]
     radii = rng.uniform(0.02, 0.08, 300)
     for reach in (0.0, -0.01, 0.05):
-        i, j = sc.neighbour_pairs(centers, radii, reach)
+        i, j = neighbour_pairs(centers, radii, reach)
         dist = np.linalg.norm(centers[:, None] - centers[None], axis=2)
         close = np.argwhere(np.triu(dist < radii[:, None] + radii[None] + reach, k=1))
         assert sorted(zip(i.tolist(), j.tolist())) == sorted(map(tuple, close.tolist()))
@@ -278,7 +279,7 @@ def test_refuse_a_too_fine_mesh_before_meshing(monkeypatch):
         raise AssertionError("meshing started")
 
     monkeypatch.setattr(mesh_mod, "_gmsh_in_child", never)
-    monkeypatch.setattr(simulation, "mesh_sphere", never)
+    monkeypatch.setattr(scene, "mesh_sphere", never)
     monkeypatch.setattr(sc, "default_max_blocks", lambda device: (6_000_000, "auto: a test budget"))
     cfg = _config({"centers": [[0.0, 0.0, 0.0201]], "mesh_size": 2e-4})
     t0 = time.perf_counter()
@@ -287,13 +288,13 @@ def test_refuse_a_too_fine_mesh_before_meshing(monkeypatch):
     assert "grains.mesh_size" in message and "simulation.max_blocks" in message and "1.83e+07" in message
     cfg.simulation.max_blocks = 20_000_000  # an explicit budget takes over from "auto"
     with pytest.raises(AssertionError, match="meshing started"):
-        simulation.build_model(cfg, "cpu")
+        scene.build_model(cfg, "cpu")
 
 
 def test_refuse_too_many_deposited_or_file_grains(tmp_path, monkeypatch):
     """Refuse a deposit by its grain count and diameters, and mesh_file grains by the file's tets times
     the grains, against an explicit simulation.max_blocks."""
-    monkeypatch.setattr(simulation, "grain_layout", lambda cfg: (_ for _ in ()).throw(AssertionError("deposit ran")))
+    monkeypatch.setattr(scene, "grain_layout", lambda cfg: (_ for _ in ()).throw(AssertionError("deposit ran")))
     box = {"lower": [0.0, 0.0, 0.0], "upper": [0.4, 0.4, 1.0]}
     deposit = _config({"mesh_size": 0.005}, walls=[], container=box, packing={"count": 1000, "diameters": [0.036, 0.044]},
                       simulation={"duration": 1e-5, "max_blocks": 1_000_000})

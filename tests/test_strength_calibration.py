@@ -5,7 +5,11 @@ import pytest
 from helpers import DEVICES
 
 import granwarp.calibration.strength as cal
-from granwarp.calibration.strength import crush_sphere, hiramatsu_oka_force, hiramatsu_oka_strength
+from granwarp.calibration.strength import (
+    crush_sphere,
+    hiramatsu_oka_force,
+    hiramatsu_oka_strength,
+)
 
 CONCRETE = {"young": 30.0e9, "poisson": 0.2, "tensile_strength": 3.0e6, "shear_strength": 9.0e6}
 

@@ -37,7 +37,7 @@ def grain_pair(e, seed, diameter=0.04, mesh_size=0.012, speed=0.5, device="cpu")
     from granwarp.builder import Material, ModelBuilder, initial_block_velocities
     from granwarp.contacts import Contacts
     from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix, random_quaternions
-    from granwarp.simulation import diagnostics
+    from granwarp.diagnostics import diagnostics
     from granwarp.solver import Solver
 
     template = mesh_sphere(diameter, mesh_size)

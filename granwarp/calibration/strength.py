@@ -23,8 +23,10 @@ import numpy as np
 import warp as wp
 
 from .. import config as config_mod
+from ..diagnostics import diagnostics, energy_budget
 from ..errors import GranwarpError
-from ..simulation import Simulation, build_grains, diagnostics, energy_budget
+from ..scene import build_grains
+from ..simulation import Simulation
 from ..warp_config import quiet_warp
 from .cache import cache_file, grain_diameter, lookup, strength_params, write_result
 from .stiffness import calibrate_stiffness
@@ -49,7 +51,7 @@ class CrushResult:
     ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
     and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
     "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J) of the
-    budget (:func:`granwarp.simulation.energy_budget`): ``plate_work`` (both platens' work, booked on
+    budget (:func:`granwarp.diagnostics.energy_budget`): ``plate_work`` (both platens' work, booked on
     the device), ``kinetic`` (inertial), ``beam_elastic``, ``contact_elastic``, ``broken``,
     ``friction``, ``damping`` (local), ``beam_damping``, ``dashpot``, ``contact_nonconservative``,
     ``damping_reference`` and ``gravity`` (works), and the relative ``balance_error``.

@@ -18,9 +18,9 @@ import argparse
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from ..version import __version__
 from ..errors import GranwarpError
 from ..output import describe_os_error
+from ..version import __version__
 from .calibrate import add_calibrate_parser
 from .info import add_info_parser
 from .render import add_render_parser

@@ -13,11 +13,10 @@ import warnings
 from pathlib import Path
 
 from .. import output
-from ..checkpoint import resume_simulation
 from ..config import load_config
 from ..errors import GranwarpError
 from ..output import check_run_folder, clear_run_outputs
-from ..simulation import Simulation
+from ..simulation import Simulation, resume_simulation
 from ..warp_config import quiet_warp
 
 

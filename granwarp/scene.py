@@ -1,0 +1,201 @@
+"""The scene: a validated configuration turned into a complete :class:`granwarp.Model`.
+
+:func:`build_scene` lays the grains out (explicit centres or a deposit), meshes and orients them,
+settles them when asked, resolves the material's beam parameters (the calibration cache), refuses a
+starting overlap or a model above the block budget (:mod:`granwarp.scene_checks`), and builds the
+model with its walls, container, plate and measuring points through :class:`granwarp.ModelBuilder`,
+whose ``finalize`` returns a model that nothing patches afterwards. The :class:`Scene` it returns
+holds the model, the resolved configuration (what the run will record) and the layout figures.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .builder import ModelBuilder
+from .calibration.cache import resolve_material
+from .config import Config
+from .errors import ConfigError
+from .material import MATERIAL_FIELDS
+from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
+from .packing import BOX_WALL_NAMES, assign_diameters, deposit_spheres, settle_grains
+from .scene_checks import GrainShape, check_block_budget, check_scene
+
+#: the plate axis names and their indices
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class Scene:
+    """A built scene.
+
+    - ``model``: the :class:`granwarp.Model`.
+    - ``config``: the configuration as run, with the beam parameters resolved (the calibration's
+      values filled in), so that writing it and reading it back builds the same model.
+    - ``material_source``: where the beam parameters came from, ``{"stiffness": ..., "strength": ...}``
+      (:func:`granwarp.calibration.cache.resolve_material`).
+    - ``deposit``: the deposit's figures (dict, None without ``[packing]``).
+    - ``grain_diameter`` (G,) m: the grains' nominal diameters.
+    """
+
+    model: object
+    config: Config
+    material_source: dict = field(default_factory=dict)
+    deposit: dict | None = None
+    grain_diameter: np.ndarray | None = None
+
+
+def grain_layout(cfg: Config):
+    """Centers (G, 3) m and diameters (G,) m of the grains: the explicit ``grains.centers``, or a
+    deposit into the container when ``[packing]`` is given. Returns ``(centers, diameters, info)``
+    with ``info`` the deposit's figures (None for explicit centers)."""
+    g, pk, sim = cfg.grains, cfg.packing, cfg.simulation
+    if pk is None:
+        centers = np.asarray(g.centers, dtype=np.float64)
+        return centers, np.full(len(centers), g.diameter), None
+    rng = np.random.default_rng([sim.seed, 1])
+    diameters = assign_diameters(pk.diameters if pk.diameters is not None else g.diameter, pk.count, rng)
+    box = cfg.container
+    centers, info = deposit_spheres(
+        diameters,
+        box.lower,
+        box.upper,
+        cfg.material.density,
+        gravity=sim.gravity,
+        seed=sim.seed,
+        friction=pk.friction,
+        restitution=pk.restitution,
+        settle_energy=pk.settle_energy,
+        max_time=pk.max_time,
+        device=sim.device,
+    )
+    return centers, diameters, info
+
+
+def build_grains(cfg: Config):
+    """Mesh the template grain(s) and instance them at every center.
+
+    Refuses first, before any deposit or meshing, a model above ``simulation.max_blocks``
+    (:func:`granwarp.scene_checks.check_block_budget`). Returns numpy ``points, tets, tet_grain``,
+    the list of one grain id per distinct template (the grains whose beam spectrum stands for all,
+    see :func:`granwarp.builder.critical_time_step`) and the layout dict (``centers``, ``diameters``,
+    ``deposit``: the deposit's figures or None; for :func:`granwarp.scene_checks.check_scene`:
+    ``positions`` (G, 3) m, the grains' volume centroids after ``grains.settle``, ``quats`` (G, 4),
+    ``shapes`` (one :class:`granwarp.scene_checks.GrainShape` per template) and ``grain_shape`` (G,))."""
+    g = cfg.grains
+    check_block_budget(cfg)
+    centers, diameters, info = grain_layout(cfg)
+    count = len(centers)
+    rng = np.random.default_rng(cfg.simulation.seed)
+    if g.orientation == "random":
+        quats = random_quaternions(count, rng)
+    else:
+        quats = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
+    if g.shape != "sphere":
+        templates = [(load_mesh(g.mesh_file), np.arange(count))]
+    else:
+        templates = [(mesh_sphere(float(d), g.mesh_size), np.flatnonzero(diameters == d)) for d in np.unique(diameters)]
+    parts, representatives, shapes, offset = [], [], [], 0
+    grain_shape = np.zeros(count, dtype=np.int64)
+    first_point = np.zeros(count, dtype=np.int64)  # one vertex of each grain: how far settling moved it
+    for k, (mesh, ids) in enumerate(templates):
+        p, t, tg = instance_grains(mesh, centers[ids], np.ones(len(ids)), quats[ids])
+        parts.append((p, t + offset, ids[tg]))
+        grain_shape[ids] = k
+        first_point[ids] = offset + np.arange(len(ids)) * mesh.point_count
+        offset += len(p)
+        representatives.append(int(ids[0]))
+        shapes.append(GrainShape.of(mesh))
+    points = np.concatenate([p for p, _, _ in parts])
+    tets = np.concatenate([t for _, t, _ in parts])
+    tet_grain = np.concatenate([tg for _, _, tg in parts])
+    placed = points
+    if g.settle:
+        if cfg.container is not None:
+            floor = cfg.container.lower[2]
+        else:
+            floor = max(w.point[2] for w in cfg.walls if w.normal[2] > 0 and w.normal[0] == 0 and w.normal[1] == 0)
+        points = settle_grains(points, tets, tet_grain, floor)
+    layout = {"centers": centers, "diameters": diameters, "deposit": info, "quats": quats, "shapes": shapes,
+              "grain_shape": grain_shape, "positions": centers + (points[first_point] - placed[first_point])}
+    return points, tets, tet_grain, representatives, layout
+
+
+def _per_grain(value, count):
+    arr = np.asarray(value, dtype=np.float64)
+    return np.broadcast_to(arr, (count, 3)) if arr.ndim == 1 else arr
+
+
+def build_scene(cfg: Config, device: str) -> Scene:
+    """Build the :class:`Scene` of a resolved configuration on ``device``.
+
+    Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
+    (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``); ``model.plate_wall``
+    and ``model.base_wall`` index them (-1 when absent)."""
+    points, tets, tet_grain, representatives, layout = build_grains(cfg)
+    sim = cfg.simulation
+    material, material_source = resolve_material(cfg)  # beam parameters left unset come from the calibration cache
+    builder = ModelBuilder(material, gravity=sim.gravity)
+    builder.mass_scaling = sim.mass_scaling
+    builder.local_damping = sim.damping
+    builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
+    count = int(tet_grain.max()) + 1
+    builder.add_grains(
+        points,
+        tets,
+        tet_grain,
+        velocity=_per_grain(cfg.grains.velocity, count),
+        angular_velocity=_per_grain(cfg.grains.angular_velocity, count),
+        diameter=layout["diameters"],
+    )
+    for k, w in enumerate(cfg.walls):
+        builder.add_wall(w.point, w.normal, w.friction, name=w.name or f"walls[{k}]", stiffness=w.stiffness)
+    box = cfg.container
+    if box is not None:
+        builder.add_box(box.lower, box.upper, box.friction, stiffness=box.stiffness)
+    plate = cfg.plate
+    if plate is not None:
+        axis = AXES[plate.axis]
+        position = plate.position
+        top = float(points[:, axis].max())
+        if position == "auto":
+            position = top
+        elif position < top - 1e-12:
+            raise ConfigError(
+                f"plate.position ({position:g} m) cuts into the grains (highest block at {top:g} m); "
+                'raise it or use "auto"'
+            )
+        builder.add_plate(axis, position, plate.friction, stiffness=plate.stiffness, stop_force=plate.stop_force)
+    check_scene(points, tets, tet_grain, layout, [(w.name, w.point, w.normal) for w in builder.walls],
+                named=cfg.packing is None, container=BOX_WALL_NAMES if box is not None else ())
+    names = [w.name for w in builder.walls]
+    for mp in cfg.measuring_points:
+        builder.add_measuring_point(names.index(mp.wall), mp.center, mp.radius, mp.name)
+    model = builder.finalize(device)
+    resolved = copy.deepcopy(cfg)
+    for name in MATERIAL_FIELDS:
+        setattr(resolved.material, name, getattr(material, name))
+    return Scene(model, resolved, material_source, layout["deposit"], np.asarray(layout["diameters"], dtype=np.float64))
+
+
+def build_model(cfg: Config, device: str):
+    """The :class:`granwarp.Model` of :func:`build_scene`."""
+    return build_scene(cfg, device).model
+
+
+def choose_dt(cfg: Config, model) -> float:
+    """The step (s): ``dt_safety * dt_critical`` for "auto"; a user value above the critical step is refused."""
+    sim = cfg.simulation
+    crit = model.dt_critical
+    if sim.dt == "auto":
+        return sim.dt_safety * crit
+    dt = sim.dt
+    if dt > crit:
+        raise ConfigError(
+            f"simulation.dt = {dt:.3g} s exceeds the stable time step {crit:.3g} s of this model; "
+            f"use dt = \"auto\" or at most {crit:.3g}"
+        )
+    return dt
