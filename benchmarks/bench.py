@@ -268,8 +268,8 @@ def resumed_simulation(run_dir, device):
     """A Simulation continuing the run in ``run_dir`` from its checkpoint on ``device``, with the plate's
     stop rules lifted (a resume-free change); raises UsageError for a folder that is not a run."""
     from granwarp.checkpoint import CHECKPOINT_NAME
-    from granwarp.simulation import resume_simulation
     from granwarp.config import load_config
+    from granwarp.simulation import resume_simulation
 
     run_dir = Path(run_dir)
     if not (run_dir / "config.toml").is_file() or not (run_dir / CHECKPOINT_NAME).is_file():

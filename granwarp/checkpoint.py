@@ -43,11 +43,11 @@ import csv
 import io
 import json
 import os
+import tomllib
 import zipfile
 from pathlib import Path
 
 import numpy as np
-import tomllib
 import warp as wp
 
 from .config import dumps, validate

@@ -15,10 +15,9 @@ import dataclasses
 import difflib
 import math
 import os
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import tomllib
 
 from .checks import (
     REQUIRED,

@@ -24,12 +24,12 @@ import os
 import shutil
 import sys
 import tempfile
+import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import tomllib
 
 from .errors import GranwarpError
 

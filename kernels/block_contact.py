@@ -27,11 +27,11 @@ global address that every contact of a GPU step would queue on).
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
-
 from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_tet_common_plane
 from .wall_contact import block_vertices
+
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.func

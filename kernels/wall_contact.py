@@ -33,10 +33,10 @@ spring of a moving wall (the plate) holds what the wall's work (``wall_work``, b
 
 import warp as wp
 
-wp.set_module_options({"enable_backward": False})
-
 from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_halfspace_contact
+
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.func

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from granwarp.kernels.beam import launch_beam_forces
 from helpers import DEVICES, bipyramid, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder, beam_local_stiffness
+from granwarp.kernels.beam import launch_beam_forces
 
 
 def _pair(device, **material):

@@ -3,7 +3,6 @@ the beam parameters of a calibrated material, and the calibrate subcommand."""
 
 import numpy as np
 import pytest
-from granwarp.kernels.beam import launch_beam_forces
 from helpers import DEVICES
 
 from granwarp.builder import Material, ModelBuilder
@@ -15,6 +14,7 @@ from granwarp.calibration.stiffness import (
     mesh_box,
 )
 from granwarp.errors import ConfigError, GranwarpError
+from granwarp.kernels.beam import launch_beam_forces
 from granwarp.mesh import mesh_sphere, quat_to_matrix
 
 # A cube of 6 mesh sizes: the smallest with enough interior blocks (about 60) for the strain fit.

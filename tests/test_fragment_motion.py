@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import warp as wp
-from granwarp.kernels.fragment_motion import FragmentMotion
 from helpers import DEVICES, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder
+from granwarp.kernels.fragment_motion import FragmentMotion
 from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix
 
 

@@ -26,10 +26,10 @@ a step) 9e-5 (asserted 5e-4).  Printed with ``pytest -s``.
 
 import numpy as np
 import pytest
-from granwarp.kernels.overlap import halfspace_overlap, tet_overlap
 from helpers import DEVICES
 
 from granwarp.contact import common_plane
+from granwarp.kernels.overlap import halfspace_overlap, tet_overlap
 
 try:
     from scipy.optimize import linprog

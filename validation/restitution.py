@@ -36,8 +36,8 @@ def grain_pair(e, seed, diameter=0.04, mesh_size=0.012, speed=0.5, device="cpu")
     the kinetic energy before and after (J) and the steps."""
     from granwarp.builder import Material, ModelBuilder, initial_block_velocities
     from granwarp.contacts import Contacts
-    from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix, random_quaternions
     from granwarp.diagnostics import diagnostics
+    from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix, random_quaternions
     from granwarp.solver import Solver
 
     template = mesh_sphere(diameter, mesh_size)
