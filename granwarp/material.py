@@ -19,7 +19,7 @@ class Material:
     """Bonded-block material (SI). Defaults are a plain concrete.
 
     ``beam_young``, ``beam_poisson``, ``beam_tensile_strength`` and ``beam_shear_strength`` are the
-    beams' own parameters from a calibration (``granwarp calibrate``, :mod:`granwarp.calibrate`);
+    beams' own parameters from a calibration (``granwarp calibrate``, :mod:`granwarp.calibration`);
     None: the beams use ``young``, ``poisson`` and the strengths directly.
     """
 
