@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +19,37 @@ from .packing import box_walls
 
 #: walls of one model at most: ``State.block_wall_mask`` keeps one bit per wall in an int32
 MAX_WALLS = 31
+
+#: second word of the Weibull strengths' seed (``[strength_seed, WEIBULL_STREAM]``): a stream of its
+#: own, apart from the orientations and the packing drawn from the same ``simulation.seed``
+WEIBULL_STREAM = 0x57E1B
+
+
+def weibull_strength_factors(count: int, modulus: float, seed: int) -> np.ndarray:
+    """(count,) float64 strength factors ``X = W / Gamma(1 + 1/m)`` with ``W`` standard Weibull of
+    modulus ``m`` (``P(W > w) = exp(-w^m)``), so ``E[X] = 1``: the scale of ``X`` is
+    ``1 / Gamma(1 + 1/m)``. Drawn in beam order from ``numpy.random.default_rng([seed, WEIBULL_STREAM])``:
+    the same seed and mesh give the same strengths."""
+    rng = np.random.default_rng([int(seed), WEIBULL_STREAM])
+    return rng.weibull(float(modulus), int(count)) / math.gamma(1.0 + 1.0 / float(modulus))
+
+
+def softening_limit(fracture_energy, young, tensile_strength, length):
+    """kappa_f per beam: the failure ratio at which a softening beam's stress reaches zero,
+    ``2 G_f E / (sigma_t^2 L)`` (float64, >= 1), and how many beams were clamped to 1 (brittle).
+
+    ``fracture_energy`` G_f (J/m^2; None: brittle, all 1), ``young`` E of the beams (Pa),
+    ``tensile_strength`` sigma_t per beam (Pa), ``length`` L per beam (m). Linear softening from
+    ``sigma_t`` at the strain ``sigma_t / E`` to zero at ``kappa_f sigma_t / E`` takes
+    ``0.5 sigma_t (kappa_f sigma_t / E) L = G_f`` per unit bond area; ``kappa_f < 1`` would need a
+    snap-back (a beam longer than ``2 G_f E / sigma_t^2``) and breaks brittle instead."""
+    length = np.asarray(length, dtype=np.float64)
+    if fracture_energy is None:
+        return np.ones_like(length), 0
+    sigma = np.broadcast_to(np.asarray(tensile_strength, dtype=np.float64), length.shape)
+    kappa = 2.0 * float(fracture_energy) * float(young) / (sigma**2 * length)
+    clamped = int(np.count_nonzero(kappa < 1.0))
+    return np.maximum(kappa, 1.0), clamped
 
 
 @dataclass
@@ -46,6 +79,9 @@ class ModelBuilder:
         self.local_damping = 0.0
         #: grains whose beam spectrum stands for all (None: every grain); instances of one template share it
         self.spectrum_grains = None
+        #: seed of the Weibull bond strengths (``material.weibull_modulus``; a scene sets it from
+        #: ``simulation.seed``)
+        self.strength_seed = 0
         self._points = []
         self._tets = []
         self._grain = []
@@ -192,6 +228,18 @@ class ModelBuilder:
         tau_c = mat.shear_strength if mat.beam_shear_strength is None else mat.beam_shear_strength
         tensile = np.full(len(i), big or sigma_t)
         shear = np.full(len(i), big or tau_c)
+        factor = np.ones(len(i))
+        if mat.weibull_modulus is not None and not mat.unbreakable:
+            factor = weibull_strength_factors(len(i), mat.weibull_modulus, self.strength_seed)
+            tensile, shear = tensile * factor, shear * factor
+        kappa_f, clamped = softening_limit(None if mat.unbreakable else mat.fracture_energy, E, tensile, length)
+        if clamped:
+            worst = float(np.max(tensile**2 * length / (2.0 * E)))
+            warnings.warn(
+                f"material.fracture_energy: {clamped} of {len(i)} beams would snap back (2 G_f E / (sigma_t^2 L) < 1) "
+                f"and break brittle; raise it to {worst:.3g} J/m^2 or more to soften them all",
+                stacklevel=2,
+            )
 
         h_block = float(np.mean(length)) if len(length) else float(np.cbrt(np.mean(volume)))
         kn = mat.contact_stiffness if mat.contact_stiffness is not None else 0.1 * mat.young / h_block
@@ -241,6 +289,7 @@ class ModelBuilder:
         model.beam_damping = arr(beta.astype(np.float32), float)
         model.beam_tensile_strength = arr(tensile.astype(np.float32), float)
         model.beam_shear_strength = arr(shear.astype(np.float32), float)
+        model.beam_softening_limit = arr(kappa_f.astype(np.float32), float)
         walls = self.walls
         model.wall_normal = arr(np.array([w.normal for w in walls], np.float32).reshape(-1, 3), wp.vec3)
         model.wall_friction = arr(np.array([w.friction for w in walls], np.float32), float)
@@ -287,6 +336,8 @@ class ModelBuilder:
             "beam_rest_length": length,
             "beam_rest_frame": frame,
             "beam_rest_midpoint": 0.5 * (centroid[i] + centroid[j]),
+            "beam_strength_factor": factor,
+            "beam_softening_limit": kappa_f,
             "grain_center": grain_center,
             "grain_velocity": grain_velocity,
             "grain_angular_velocity": grain_angular_velocity,

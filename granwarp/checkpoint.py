@@ -56,7 +56,7 @@ from .output import atomic_write_bytes, atomic_write_text
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 5  # 5: block_wall_mask (the block-wall pairs in contact; a version-4 file gets it derived on reading); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
+FORMAT_VERSION = 6  # 6: beam_damage (the bonds' softening damage; a version-5 file gets 1 - beam_intact); 5: block_wall_mask (the block-wall pairs in contact; a version-4 file gets it derived on reading); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's
@@ -177,6 +177,11 @@ def read_checkpoint(path) -> dict:
         # with an overlap (bit k of block i: wall_normal_spring[i W + k] has depth > 0)
         data = dict(data)
         data["state/block_wall_mask"] = _derived_wall_mask(data["state/wall_normal_spring"], data)
+        version = 5
+    if version == 5 and "state/beam_intact" in data and "state/beam_damage" not in data:
+        # version 5 had brittle bonds only: no damage but on the broken beams
+        data = dict(data)
+        data["state/beam_damage"] = (1 - np.asarray(data["state/beam_intact"])).astype(np.float32)
         version = FORMAT_VERSION
     if version != FORMAT_VERSION:
         raise CheckpointError(

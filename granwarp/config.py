@@ -52,7 +52,7 @@ class SimulationConfig:
     dt_safety: float = setting(0.3, positive, "", "fraction of the critical time step used when dt is \"auto\" (below 1)")
     duration: float = setting(REQUIRED, positive, "s", "simulated time to run")
     gravity: list = setting([0.0, 0.0, -9.81], vec3, "m/s^2", "gravitational acceleration [x, y, z]")
-    seed: int = setting(0, integer_ge(0), "", "random seed of orientations and packing")
+    seed: int = setting(0, integer_ge(0), "", "random seed of orientations, packing and Weibull bond strengths")
     output_interval: float | None = setting(None, optional(positive), "s", "simulated time between history rows; unset: duration / 100")
     damping: float = setting(0.0, unit_interval, "", "Cundall local damping coefficient alpha")
     mass_scaling: float = setting(1.0, positive, "", "density scaling factor S (raises the stable step by sqrt(S))")

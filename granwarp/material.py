@@ -47,6 +47,16 @@ class Material:
     )
     beam_tensile_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "tensile strength of the beams (from a calibration)")
     beam_shear_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "shear strength of the beams (from a calibration)")
+    fracture_energy: float | None = setting(
+        None, ck.optional(ck.positive), "J/m^2",
+        "fracture energy G_f of the bonds: past its strength a beam softens linearly to zero stress at the opening "
+        "2 G_f / tensile strength (crack band: the energy per crack area is G_f at any mesh size); unset: brittle bonds",
+    )
+    weibull_modulus: float | None = setting(
+        None, ck.optional(ck.positive), "",
+        "Weibull modulus m of the bond strengths: each beam's tensile and shear strength times one Weibull(m) factor "
+        "of mean 1, drawn from simulation.seed; unset: every beam has the same strengths",
+    )
 
     def validate(self, prefix="material"):
         """Raise ConfigError naming the first invalid field."""

@@ -33,7 +33,11 @@ class Model:
         ``beam_area`` (B,) m^2 (the shared face), ``beam_axial_stiffness`` E A / L,
         ``beam_torsion_stiffness`` G J / L, ``beam_bending_stiffness`` E I / ((1 + Phi) L^3) (N/m),
         ``beam_shear_factor`` Phi, ``beam_damping`` beta (s), ``beam_tensile_strength`` and
-        ``beam_shear_strength`` (Pa).
+        ``beam_shear_strength`` (Pa; each times the beam's Weibull factor
+        ``host["beam_strength_factor"]``, 1 without ``material.weibull_modulus``),
+        ``beam_softening_limit`` kappa_f: the failure ratio at which a softening beam's stress is
+        zero and it breaks (1: brittle, the default; from ``material.fracture_energy``, see
+        :func:`granwarp.builder.softening_limit`).
     Walls: ``wall_normal`` (W,) unit vec3 into the domain, ``wall_friction`` (W,).
     Contact: ``contact_normal_stiffness`` kn (Pa/m), ``contact_shear_stiffness`` ks (Pa/m),
     ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block).
@@ -97,6 +101,9 @@ class State:
         both with :meth:`set_velocities`.
       - ``block_force`` (N,) vec3 N, ``block_torque`` (N,) vec3 N m: accumulators of this step.
       - ``beam_intact`` (B,) int32: 1 while the beam holds, 0 once broken (forever).
+      - ``beam_damage`` (B,) float32: softening damage ``D`` of each beam (0 undamaged, 1 once broken;
+        between only with ``material.fracture_energy``, :mod:`granwarp.kernels.beam`); its loads are
+        ``(1 - D)`` times the elastic ones.
       - ``wall_position`` (W,) vec3d m: a point of each wall plane (the plate moves), in float64
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
@@ -109,7 +116,8 @@ class State:
         and its overlap at the last step; sizes the contact dashpot.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation (the elastic
-        energy of the beams at the step they broke; the Coulomb slip of the contacts).
+        energy of the beams at the step they broke, and the softening beams' dissipation as their
+        damage grows; the Coulomb slip of the contacts).
       - Energy budget accumulators, float64 J, booked on the device every step (each thread adds to
         the bin of the block or beam it owns, so there is no contended atomic; only the sums mean
         something, :func:`granwarp.simulation.energy_budget` takes them at output):
@@ -145,6 +153,7 @@ class State:
         self.block_force = wp.zeros(n, dtype=wp.vec3, device=device)
         self.block_torque = wp.zeros(n, dtype=wp.vec3, device=device)
         self.beam_intact = wp.ones(model.beam_count, dtype=wp.int32, device=device)
+        self.beam_damage = wp.zeros(model.beam_count, dtype=float, device=device)
         wall_point = model.host.get("wall_point", np.zeros((0, 3)))
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
@@ -194,6 +203,7 @@ class State:
         "block_force",
         "block_torque",
         "beam_intact",
+        "beam_damage",
         "wall_position",
         "wall_force",
         "block_wall_mask",

@@ -20,9 +20,23 @@ Failure (checked on the elastic part only, at the bond section half-way along th
 ``N/A + |M| r / I > sigma_t`` or shear ``|V|/A + |T| r / J > tau_c``; a broken beam never acts again and its elastic energy is booked as
 dissipated.
 
+Softening (crack band; a beam with ``beam_softening_limit`` ``kappa_f > 1``, from
+``material.fracture_energy``): the failure ratio ``r = max(tensile stress / sigma_t, shear stress /
+tau_c)`` of the undamaged loads drives a damage ``D`` (``State.beam_damage``, carried from step to
+step like ``beam_intact``) through its history maximum ``kappa``: ``D = 0`` for ``kappa <= 1``,
+``1 - D = (kappa_f - kappa) / (kappa (kappa_f - 1))`` up to ``kappa_f``, where the beam breaks. The
+damaged beam's loads are ``(1 - D)`` times the elastic ones, except the axial force while the beam is
+shortened (``d_x < 0``): a crack closes and carries compression at the full stiffness (the two blocks
+of a holding bond are no contact pair, so nothing else would). On a monotonic stretch the axial stress
+falls linearly from ``sigma_t`` to zero at ``kappa_f`` times the elastic limit strain. A brittle beam
+(``kappa_f <= 1``) takes the code path without damage: bit for bit the brittle law.
+
 Energy booking (float64 J): a broken beam's elastic energy goes to ``energy_broken`` (one atomic at
-the step it breaks: rare); the dashpot's work ``beta d_dot^T K d_dot dt`` (>= 0, with the deformation
-rates of the step) to the beam's own bin of ``beam_energy_damping`` (the thread owns it: no atomic).
+the step it breaks: rare); so does a softening beam's dissipation ``U_d (D_new - D_old)`` at each
+step its damage grows (``U_d``: the undamaged elastic energy ``0.5 d^T K d`` of the part the damage
+acts on, all of it but the axial share while shortened), and at its break what it still holds;
+the dashpot's work ``beta d_dot^T K d_dot dt`` (>= 0, with the deformation rates of the step and the
+damaged stiffness) to the beam's own bin of ``beam_energy_damping`` (the thread owns it: no atomic).
 """
 
 import warp as wp
@@ -166,6 +180,39 @@ def beam_elastic_energy(loads: BeamEndLoads, dfm: BeamDeformation):
     )
 
 
+@wp.func
+def damaged_loads(loads: BeamEndLoads, axial_d: float, damage: float):
+    """The loads of a beam of damage ``damage`` (0..1): ``(1 - D)`` times ``loads``, except the axial
+    forces while the beam is shortened (``axial_d`` = ``d_x`` < 0), which keep the full stiffness."""
+    s = 1.0 - damage
+    sa = s
+    if axial_d < 0.0:
+        sa = 1.0
+    out = BeamEndLoads()
+    out.force_i = wp.vec3(sa * loads.force_i[0], s * loads.force_i[1], s * loads.force_i[2])
+    out.force_j = wp.vec3(sa * loads.force_j[0], s * loads.force_j[1], s * loads.force_j[2])
+    out.moment_i = s * loads.moment_i
+    out.moment_j = s * loads.moment_j
+    return out
+
+
+@wp.func
+def damageable_energy(loads: BeamEndLoads, dfm: BeamDeformation):
+    """``U_d`` (J): the undamaged elastic energy ``0.5 d^T K d`` less its axial share while the beam is
+    shortened (the part :func:`damaged_loads` scales by ``1 - D``)."""
+    energy = beam_elastic_energy(loads, dfm)
+    if dfm.d[0] < 0.0:
+        energy = energy - 0.5 * loads.force_j[0] * dfm.d[0]
+    return energy
+
+
+@wp.func
+def softening_damage(ratio: float, limit: float):
+    """Damage ``D`` (0..1) of the linear softening law at the failure ratio ``ratio`` (history maximum,
+    > 1) for the ratio ``limit`` = ``kappa_f`` (> 1) at which the stress reaches zero."""
+    return wp.clamp(1.0 - (limit - ratio) / (ratio * (limit - 1.0)), 0.0, 1.0)
+
+
 @wp.kernel
 def beam_forces_kernel(
     # model
@@ -180,23 +227,28 @@ def beam_forces_kernel(
     beam_damping: wp.array(dtype=float),
     beam_tensile_strength: wp.array(dtype=float),
     beam_shear_strength: wp.array(dtype=float),
+    beam_softening_limit: wp.array(dtype=float),
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_velocity: wp.array(dtype=wp.vec3),
     beam_intact_in: wp.array(dtype=wp.int32),
+    beam_damage_in: wp.array(dtype=float),
     dt: float,
     # outputs
     beam_intact_out: wp.array(dtype=wp.int32),
+    beam_damage_out: wp.array(dtype=float),
     block_force: wp.array(dtype=wp.vec3),
     block_torque: wp.array(dtype=wp.vec3),
     energy_broken: wp.array(dtype=wp.float64),
     beam_energy_damping: wp.array(dtype=wp.float64),
 ):
     b = wp.tid()
+    damage = beam_damage_in[b]
     if beam_intact_in[b] == 0:
         beam_intact_out[b] = 0
+        beam_damage_out[b] = damage
         return
     ij = beam_blocks[b]
     i = ij[0]
@@ -228,14 +280,36 @@ def beam_forces_kernel(
 
     # strength check on the elastic loads
     stress = beam_stress(elastic, beam_area[b], L)
-    if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
-        beam_intact_out[b] = 0
-        wp.atomic_add(energy_broken, 0, wp.float64(beam_elastic_energy(elastic, dfm)))
-        return
+    limit = beam_softening_limit[b]
+    if limit <= 1.0:
+        # brittle: breaks at the strength
+        if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
+            beam_intact_out[b] = 0
+            beam_damage_out[b] = 1.0
+            wp.atomic_add(energy_broken, 0, wp.float64(beam_elastic_energy(elastic, dfm)))
+            return
+    else:
+        # softening: the damage follows the history maximum of the failure ratio
+        ratio = wp.max(stress[0] / beam_tensile_strength[b], stress[1] / beam_shear_strength[b])
+        if ratio >= limit:
+            beam_intact_out[b] = 0
+            beam_damage_out[b] = 1.0
+            held = beam_elastic_energy(damaged_loads(elastic, dfm.d[0], damage), dfm)
+            wp.atomic_add(energy_broken, 0, wp.float64(held))
+            return
+        if ratio > 1.0:
+            grown = softening_damage(ratio, limit)
+            if grown > damage:
+                wp.atomic_add(energy_broken, 0, wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
+                damage = grown
     beam_intact_out[b] = 1
+    beam_damage_out[b] = damage
 
     beta = beam_damping[b]
     rates = beam_local_loads(dd_loc, dth_i_loc, dth_j_loc, L, ka, kt, kb, phi)
+    if damage > 0.0:
+        elastic = damaged_loads(elastic, dfm.d[0], damage)
+        rates = damaged_loads(rates, dfm.d[0], damage)
     if beta > 0.0:
         # dashpot power beta d_dot^T K d_dot (the element's damping loads times the deformation rates)
         power = beta * (wp.dot(rates.force_j, dd_loc) + wp.dot(rates.moment_i, dth_i_loc) + wp.dot(rates.moment_j, dth_j_loc))
@@ -269,11 +343,14 @@ def beam_measure_kernel(
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
     beam_intact: wp.array(dtype=wp.int32),
+    beam_damage: wp.array(dtype=float),
     energy: wp.array(dtype=wp.float64),
     beam_stress_out: wp.array(dtype=wp.vec2),
 ):
     """Sum the elastic energy ``0.5 d^T K d`` (J) of the intact beams into ``energy[0]`` and write each
-    beam's (tensile, shear) stress (Pa; zero once broken)."""
+    beam's (tensile, shear) stress (Pa; zero once broken). A damaged beam counts with its damaged
+    loads (:func:`damaged_loads`): ``(1 - D) U_d`` plus the axial share it keeps while shortened, and
+    the stress of the loads it carries."""
     b = wp.tid()
     if beam_intact[b] == 0:
         beam_stress_out[b] = wp.vec2(0.0)
@@ -295,14 +372,17 @@ def beam_measure_kernel(
         beam_bending_stiffness[b],
         beam_shear_factor[b],
     )
+    damage = beam_damage[b]
+    if damage > 0.0:
+        loads = damaged_loads(loads, dfm.d[0], damage)
     wp.atomic_add(energy, 0, wp.float64(beam_elastic_energy(loads, dfm)))
     beam_stress_out[b] = beam_stress(loads, beam_area[b], beam_rest_length[b])
 
 
 def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
     """Accumulate beam loads into ``state_in.block_force/torque``, write ``state_out.beam_intact`` and
-    book the broken beams' energy and the dashpots' work of a step of ``dt`` (s; 0 books no dashpot
-    work: a load evaluation only) into ``state_out``."""
+    ``state_out.beam_damage`` and book the broken and softening beams' energy and the dashpots' work
+    of a step of ``dt`` (s; 0 books no dashpot work: a load evaluation only) into ``state_out``."""
     if model.beam_count == 0:
         return
     wp.launch(
@@ -320,15 +400,18 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
             model.beam_damping,
             model.beam_tensile_strength,
             model.beam_shear_strength,
+            model.beam_softening_limit,
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,
             state_in.block_angular_velocity,
             state_in.beam_intact,
+            state_in.beam_damage,
             float(dt),
         ],
         outputs=[
             state_out.beam_intact,
+            state_out.beam_damage,
             state_in.block_force,
             state_in.block_torque,
             state_out.energy_broken,
@@ -339,8 +422,9 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
 
 
 def launch_beam_measure(model, state, energy, stress):
-    """Add the elastic energy (J) of the intact beams of ``state`` to ``energy[0]`` (float64 array)
-    and write the (tensile, shear) stress of each beam into ``stress`` ((B,) vec2, Pa)."""
+    """Add the elastic energy (J) of the intact beams of ``state`` to ``energy[0]`` (float64 array;
+    a damaged beam's as it holds it) and write the (tensile, shear) stress of each beam into
+    ``stress`` ((B,) vec2, Pa; of the loads a damaged beam carries)."""
     if model.beam_count == 0:
         return
     wp.launch(
@@ -358,6 +442,7 @@ def launch_beam_measure(model, state, energy, stress):
             state.block_displacement,
             state.block_orientation,
             state.beam_intact,
+            state.beam_damage,
         ],
         outputs=[energy, stress],
         device=model.device,

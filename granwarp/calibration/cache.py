@@ -115,12 +115,17 @@ def stiffness_params(mesh_size: float, kappa: float = 0.9, side: float | None = 
 
 _STRENGTH_KEYS = ("density", "young", "poisson", "tensile_strength", "shear_strength", "friction", "restitution", "contact_stiffness", "shear_stiffness_ratio", "beam_damping", "beam_young", "beam_poisson")
 
+#: material keys that change the bond law; in a strength key only when set
+_BOND_LAW_KEYS = ("fracture_energy", "weibull_modulus")
+
 
 def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     """What a strength calibration depends on: the material (its stiffness calibration included)
     and the sphere. The rig (default :data:`CRUSH_DEFAULTS`; the revision covers it) and the
-    orientations used are stored with the result."""
+    orientations used are stored with the result. The bond law's keys (``fracture_energy``,
+    ``weibull_modulus``) join the key only when set, so the brittle calibrations keep their keys."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
+    mat.update({k: material[k] for k in _BOND_LAW_KEYS if material.get(k) is not None})
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
