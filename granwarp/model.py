@@ -175,9 +175,10 @@ class State:
         self.wall_contact_work = wp.zeros(n * model.wall_count, dtype=wp.float64, device=device)
         self.wall_work = wp.zeros(model.wall_count, dtype=wp.float64, device=device)
 
-    #: per-run scalars and energy accumulators that a step carries over from ``state_in`` when
-    #: ``state_out`` is another State
+    #: per-run scalars, energy accumulators and the beams' damage (written only where it grows) that
+    #: a step carries over from ``state_in`` when ``state_out`` is another State
     carried_names = (
+        "beam_damage",
         "energy_broken",
         "energy_friction",
         "step_counter",
@@ -203,7 +204,6 @@ class State:
         "block_force",
         "block_torque",
         "beam_intact",
-        "beam_damage",
         "wall_position",
         "wall_force",
         "block_wall_mask",

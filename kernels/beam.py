@@ -23,7 +23,7 @@ dissipated.
 Softening (crack band; a beam with ``beam_softening_limit`` ``kappa_f > 1``, from
 ``material.fracture_energy``): the failure ratio ``r = max(tensile stress / sigma_t, shear stress /
 tau_c)`` of the undamaged loads drives a damage ``D`` (``State.beam_damage``, carried from step to
-step like ``beam_intact``) through its history maximum ``kappa``: ``D = 0`` for ``kappa <= 1``,
+step; the kernel writes it only where it grows) through its history maximum ``kappa``: ``D = 0`` for ``kappa <= 1``,
 ``1 - D = (kappa_f - kappa) / (kappa (kappa_f - 1))`` up to ``kappa_f``, where the beam breaks. The
 damaged beam's loads are ``(1 - D)`` times the elastic ones, except the axial force while the beam is
 shortened (``d_x < 0``): a crack closes and carries compression at the full stiffness (the two blocks
@@ -245,10 +245,8 @@ def beam_forces_kernel(
     beam_energy_damping: wp.array(dtype=wp.float64),
 ):
     b = wp.tid()
-    damage = beam_damage_in[b]
     if beam_intact_in[b] == 0:
         beam_intact_out[b] = 0
-        beam_damage_out[b] = damage
         return
     ij = beam_blocks[b]
     i = ij[0]
@@ -281,6 +279,7 @@ def beam_forces_kernel(
     # strength check on the elastic loads
     stress = beam_stress(elastic, beam_area[b], L)
     limit = beam_softening_limit[b]
+    damage = float(0.0)
     if limit <= 1.0:
         # brittle: breaks at the strength
         if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
@@ -290,6 +289,7 @@ def beam_forces_kernel(
             return
     else:
         # softening: the damage follows the history maximum of the failure ratio
+        damage = beam_damage_in[b]
         ratio = wp.max(stress[0] / beam_tensile_strength[b], stress[1] / beam_shear_strength[b])
         if ratio >= limit:
             beam_intact_out[b] = 0
@@ -302,8 +302,8 @@ def beam_forces_kernel(
             if grown > damage:
                 wp.atomic_add(energy_broken, 0, wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
                 damage = grown
+                beam_damage_out[b] = damage
     beam_intact_out[b] = 1
-    beam_damage_out[b] = damage
 
     beta = beam_damping[b]
     rates = beam_local_loads(dd_loc, dth_i_loc, dth_j_loc, L, ka, kt, kb, phi)

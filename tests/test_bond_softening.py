@@ -245,9 +245,10 @@ def _brittle_launch(model, state_in, state_out, dt=0.0):
     )
 
 
-def _impact(device, material, steps=300):
+def _impact(device, material, steps=300, ping_pong=False):
     """A coarse 4 cm sphere (10 mm tets) arriving at 20 m/s on a floor it touches: the state after
-    ``steps`` steps of 5e-8 s (some beams break)."""
+    ``steps`` steps of 5e-8 s (some beams break); ``ping_pong``: each step into the other of two
+    States instead of in place."""
     mesh = mesh_sphere(0.04, 0.01)
     b = ModelBuilder(material, gravity=(0.0, 0.0, -9.81))
     points = mesh.points - np.array([0.0, 0.0, mesh.points[:, 2].min()])
@@ -256,9 +257,11 @@ def _impact(device, material, steps=300):
     b.spectrum_grains = [0]
     model = b.finalize(device)
     state, control = model.state(), model.control()
+    other = model.state() if ping_pong else state
     solver = Solver(model)
     for _ in range(steps):
-        solver.step(state, state, control, None, 5.0e-8)
+        solver.step(state, other, control, None, 5.0e-8)
+        state, other = other, state
     return model, state
 
 
@@ -293,6 +296,19 @@ def test_softening_impact_damages_before_it_breaks(device):
     assert np.all(damage[intact == 0] == 1.0) and np.all(damage[intact == 1] < 1.0)
     assert np.count_nonzero((damage > 0.0) & (damage < 1.0)) > 0
     assert (intact == 0).sum() < (brittle.beam_intact.numpy() == 0).sum()
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_softening_steps_into_another_state_as_in_place(device):
+    """Check that stepping from one State into another (the damage carried over) ends where stepping
+    in place does, bit for bit (the load accumulators aside: they stay in the step's input State)."""
+    _, here = _impact(device, Material(fracture_energy=G_F))
+    _, there = _impact(device, Material(fracture_energy=G_F), ping_pong=True)
+    assert np.count_nonzero(here.beam_damage.numpy()) > 0
+    for name in here.array_names:
+        if name in ("block_force", "block_torque", "wall_force", "measure_force"):
+            continue
+        np.testing.assert_array_equal(getattr(here, name).numpy(), getattr(there, name).numpy(), err_msg=name)
 
 
 # --------------------------------------------------------------------------- energy budget
