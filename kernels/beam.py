@@ -279,7 +279,7 @@ def beam_forces_kernel(
     # strength check on the elastic loads
     stress = beam_stress(elastic, beam_area[b], L)
     limit = beam_softening_limit[b]
-    damage = float(0.0)
+    damage = 0.0
     if limit <= 1.0:
         # brittle: breaks at the strength
         if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
