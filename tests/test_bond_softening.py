@@ -16,11 +16,13 @@ from granwarp.kernels import beam as kb
 from helpers import CRUSH, DEVICES, bipyramid
 
 import granwarp as gw
+from granwarp import checkpoint as ck
 from granwarp.builder import Material, ModelBuilder, softening_limit, weibull_strength_factors
 from granwarp.errors import ConfigError
 from granwarp.mesh import mesh_sphere
 from granwarp.simulation import beam_measures
 from granwarp.solver import Solver
+from granwarp.version import __version__
 
 G_F = 100.0  # J/m^2
 
@@ -309,6 +311,19 @@ def test_softening_steps_into_another_state_as_in_place(device):
         if name in ("block_force", "block_torque", "wall_force", "measure_force"):
             continue
         np.testing.assert_array_equal(getattr(here, name).numpy(), getattr(there, name).numpy(), err_msg=name)
+
+
+def test_version_5_checkpoint_reads_with_the_damage_of_its_broken_beams(tmp_path):
+    """Check that a format-5 checkpoint (brittle bonds, no beam_damage) reads as format 6 with D = 1
+    on its broken beams and 0 on the others."""
+    path = tmp_path / ck.CHECKPOINT_NAME
+    np.savez(
+        path, format=np.array(ck.FORMAT), format_version=np.array(5), granwarp_version=np.array(__version__),
+        config=np.array(""), extra=np.array("{}"), **{"state/beam_intact": np.array([1, 0, 1], np.int32)},
+    )
+    data = ck.read_checkpoint(path)
+    np.testing.assert_array_equal(data["state/beam_damage"], np.array([0.0, 1.0, 0.0], np.float32))
+    assert data["state/beam_damage"].dtype == np.float32
 
 
 # --------------------------------------------------------------------------- energy budget
