@@ -20,7 +20,6 @@ from granwarp import checkpoint as ck
 from granwarp.builder import Material, ModelBuilder, softening_limit, weibull_strength_factors
 from granwarp.errors import ConfigError
 from granwarp.mesh import mesh_sphere
-from granwarp.simulation import beam_measures
 from granwarp.solver import Solver
 from granwarp.version import __version__
 
@@ -39,6 +38,14 @@ def _pair(device, height=0.004, **material):
     return model, i, j, sign
 
 
+def _beam_energy(model, state):
+    """Elastic energy (J) the beams of ``state`` hold, as the diagnostics read it."""
+    energy = wp.zeros(1, dtype=wp.float64, device=model.device)
+    stress = wp.zeros(model.beam_count, dtype=wp.vec2, device=model.device)
+    kb.launch_beam_measure(model, state, energy, stress)
+    return float(energy.numpy()[0])
+
+
 def _pull(model, j, sign, openings, state=None):
     """Prescribe the axial openings (m) of block j one after the other (block i fixed, no rotation),
     evaluating the beam each time on the same state: the axial force (N, tension positive) the beam
@@ -54,7 +61,7 @@ def _pull(model, j, sign, openings, state=None):
         kb.launch_beam_forces(model, state, state)
         force.append(-sign * float(state.block_force.numpy()[j, 2]))
         broken.append(float(state.energy_broken.numpy()[0]))
-        elastic.append(beam_measures(model, state)[0])
+        elastic.append(_beam_energy(model, state))
     return np.array(force), np.array(broken), np.array(elastic), state
 
 
