@@ -142,6 +142,7 @@ def build_scene(cfg: Config, device: str) -> Scene:
     builder.mass_scaling = sim.mass_scaling
     builder.local_damping = sim.damping
     builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
+    builder.strength_seed = sim.seed  # the Weibull bond strengths (material.weibull_modulus)
     count = int(tet_grain.max()) + 1
     builder.add_grains(
         points,

@@ -12,13 +12,13 @@ import textwrap
 import numpy as np
 import pytest
 import warp as wp
-from granwarp.kernels import beam as kb
 from helpers import CRUSH, DEVICES, bipyramid
 
 import granwarp as gw
 from granwarp import checkpoint as ck
 from granwarp.builder import Material, ModelBuilder, softening_limit, weibull_strength_factors
 from granwarp.errors import ConfigError
+from granwarp.kernels import beam as kb
 from granwarp.mesh import mesh_sphere
 from granwarp.solver import Solver
 from granwarp.version import __version__
