@@ -100,12 +100,12 @@ plane by the tet's 4 planes.
 import numpy as np
 import warp as wp
 
+from .narrow_phase import _unit_or_zero, mat43, vec8
+
 # forward-only: the contact is not differentiated by Warp, and skipping the adjoint code
 # shortens the compile of this loop-heavy module
 wp.set_module_options({"enable_backward": False})
 
-vec8 = wp.types.vector(length=8, dtype=wp.float32)
-mat43 = wp.types.matrix(shape=(4, 3), dtype=wp.float32)
 
 #: signed distances within PLANE_TOL_REL * L of a plane count as on it
 PLANE_TOL_REL = wp.constant(1.0e-6)
@@ -137,12 +137,21 @@ class Overlap:
 
 
 @wp.func
-def _unit_or_zero(v: wp.vec3):
-    """Return ``v / |v|`` or the zero vector when ``v`` is (numerically) zero."""
-    l2 = wp.dot(v, v)
-    if l2 > 1.0e-36:
-        return v / wp.sqrt(l2)
-    return wp.vec3(0.0)
+def _triangle(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3):
+    """The triangle (p0, p1, p2) as the first three slots of a polygon buffer (x, y, z vec8)."""
+    px = vec8(0.0)
+    py = vec8(0.0)
+    pz = vec8(0.0)
+    px[0] = p0[0]
+    py[0] = p0[1]
+    pz[0] = p0[2]
+    px[1] = p1[0]
+    py[1] = p1[1]
+    pz[1] = p1[2]
+    px[2] = p2[0]
+    py[2] = p2[1]
+    pz[2] = p2[2]
+    return px, py, pz
 
 
 @wp.func
@@ -414,18 +423,7 @@ def tet_tet_overlap(
         p0 = V[(j + 1) % 4]
         p1 = V[(j + 2) % 4]
         p2 = V[(j + 3) % 4]
-        px = vec8(0.0)
-        py = vec8(0.0)
-        pz = vec8(0.0)
-        px[0] = p0[0]
-        py[0] = p0[1]
-        pz[0] = p0[2]
-        px[1] = p1[0]
-        py[1] = p1[1]
-        pz[1] = p1[2]
-        px[2] = p2[0]
-        py[2] = p2[1]
-        pz[2] = p2[2]
+        px, py, pz = _triangle(p0, p1, p2)
         cnt = int(3)
         if wp.dot(fn, fn) < 0.5:
             cnt = 0  # flat face: no area
@@ -510,18 +508,7 @@ def tet_halfspace_overlap(
         p0 = V[(j + 1) % 4]
         p1 = V[(j + 2) % 4]
         p2 = V[(j + 3) % 4]
-        px = vec8(0.0)
-        py = vec8(0.0)
-        pz = vec8(0.0)
-        px[0] = p0[0]
-        py[0] = p0[1]
-        pz[0] = p0[2]
-        px[1] = p1[0]
-        py[1] = p1[1]
-        pz[1] = p1[2]
-        px[2] = p2[0]
-        py[2] = p2[1]
-        pz[2] = p2[2]
+        px, py, pz = _triangle(p0, p1, p2)
         cnt = int(3)
         if wp.dot(fn, fn) < 0.5:
             cnt = 0
