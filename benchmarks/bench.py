@@ -48,6 +48,8 @@ KERNEL_STAGE = {
     "wall_contact_kernel": "wall_contact",
     "contact_filter_kernel": "narrow_filter",
     "block_contact_kernel": "narrow_common_plane",
+    "wall_contact_overlap_kernel": "wall_contact",
+    "block_contact_overlap_kernel": "narrow_common_plane",
     "motion_kernel": "skin_watch",
     "beam_change_kernel": "skin_watch",
     "integrate_blocks_kernel": "integration",

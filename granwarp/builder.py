@@ -9,7 +9,7 @@ import warp as wp
 
 from . import geometry
 from .errors import ConfigError, GranwarpError
-from .material import Material, restitution_damping_factor
+from .material import CONTACT_LAWS, Material, restitution_damping_factor
 from .mesh import matrix_to_quat
 from .model import Model
 from .packing import box_walls
@@ -171,6 +171,7 @@ class ModelBuilder:
         inv_inertia = np.linalg.inv(inertia * scale)
         rel = verts - centroid[:, None, :]
         radius = np.linalg.norm(rel, axis=2).max(axis=1)
+        face_area = block_face_areas(rel)
 
         # beams: face-sharing tets of the same grain
         face_tets, face_vertices = geometry.interior_faces(tets)
@@ -212,6 +213,7 @@ class ModelBuilder:
         model.contact_shear_stiffness = float(kn * ks_ratio)
         model.contact_damping_ratio = restitution_damping_factor(mat.restitution)
         model.contact_friction = float(mat.friction)
+        model.contact_law = CONTACT_LAWS.index(mat.contact_law)
 
         def arr(a, dtype):
             return wp.array(np.ascontiguousarray(a), dtype=dtype, device=model.device)
@@ -223,6 +225,7 @@ class ModelBuilder:
         model.block_inv_mass = arr((1.0 / (mass * scale)).astype(np.float32), float)
         model.block_inv_inertia = arr(inv_inertia.astype(np.float32), wp.mat33)
         model.block_radius = arr(radius.astype(np.float32), float)
+        model.block_face_area = arr(face_area.mean(axis=1).astype(np.float32), float)
         model.block_grain = arr(grain.astype(np.int32), wp.int32)
         # smallest block index of each block's grain: the fragment label while every beam holds
         root = np.full(int(grain.max()) + 1, len(grain), dtype=np.int64)
@@ -281,6 +284,7 @@ class ModelBuilder:
             "block_volume": volume,
             "block_mass": mass,
             "block_inertia": inertia,
+            "block_face_area": face_area.mean(axis=1),
             "block_grain": grain,
             "beam_blocks": face_tets,
             "beam_area": area,
@@ -298,6 +302,12 @@ class ModelBuilder:
         }
         model.dt_critical = critical_time_step(model, self.spectrum_grains)
         return model
+
+
+def block_face_areas(verts):
+    """(N, 4) areas (m^2) of the faces of the tets ``verts`` (N, 4, 3) (m), face ``k`` opposite vertex ``k``."""
+    faces = [(1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2)]
+    return np.stack([geometry.triangle_area(verts[:, a], verts[:, b], verts[:, c]) for a, b, c in faces], axis=1)
 
 
 def initial_block_velocities(model):
@@ -393,6 +403,12 @@ def critical_time_step(model, grains=None) -> float:
     worst lever arm, ``2 kn A_face (1/m + r^2/I_min)`` (max over blocks; walls with their own
     stiffness count with theirs). Without the lever-arm term block-block contacts at ``kn = E/h``
     were seen to go unstable at the step this returned.
+
+    Under the overlap-volume law (``material.contact_law = "overlap_volume"``) the normal force is
+    ``kn (V / A_ref) dV/dx``: a face of area ``a`` pressed flat on a wall or a neighbour is the spring
+    ``kn a^2 / A_ref`` (``A_ref`` the block's mean face area, so ``kn A_ref`` for a regular tet), and
+    ``A_face`` above becomes ``A_face^2 / A_ref`` (at least ``A_face``: that law's step is at most
+    the common plane's for the same ``kn``).
     """
     h = model.host
     mass = h["block_mass"] * model.mass_scaling
@@ -406,6 +422,8 @@ def critical_time_step(model, grains=None) -> float:
     kn = model.contact_normal_stiffness
     if model.wall_count:
         kn = max(kn, float(np.max(model.wall_stiffness.numpy())))
+    if model.contact_law == CONTACT_LAWS.index("overlap_volume"):
+        face_max = face_max**2 / h["block_face_area"]
     lam_contact = float(np.max(2.0 * kn * face_max * (1.0 / mass + r**2 / i_min)))
     omega = np.sqrt(lam_beam + lam_contact)
     beta = float(np.max(model.beam_damping.numpy())) if model.beam_count else 0.0

@@ -23,11 +23,13 @@ class Contacts:
     - ``broad``: the :class:`BroadPhase` (compact candidate list, counts, counters, motion watch).
     - ``history`` (capacity,) vec3 m: tangential spring of the pair in each candidate slot.
     - ``offset`` (capacity,) float m: overlap the pair had when first evaluated, not counted as
-      penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`).
+      penetration (-1 for a slot not yet evaluated; see :mod:`granwarp.kernels.block_contact`); the
+      overlap volume (m^3) under the overlap-volume contact law.
     - ``work`` (capacity,) float64 J: work done on the springs of the pair in each slot since it
       closed, the energy that contact holds (see :mod:`granwarp.kernels.block_contact`).
     - ``normal_spring`` (capacity,) vec2 (J, m): energy stored in the pair's normal spring (the
-      spring's work since the pair touched) and its overlap at the last step; sizes the dashpot.
+      spring's work since the pair touched; under the overlap-volume law its potential ``W``) and its
+      overlap at the last step (``V / A_ref`` under that law); sizes the dashpot.
     - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
 
     The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are

@@ -13,6 +13,9 @@ import numpy as np
 from . import checks as ck
 from .checks import setting
 
+#: the normal contact laws (``material.contact_law``); ``Model.contact_law`` is the index here
+CONTACT_LAWS = ("common_plane", "overlap_volume")
+
 
 @dataclass(kw_only=True)
 class Material:
@@ -36,6 +39,11 @@ class Material:
     )
     shear_stiffness_ratio: float | None = setting(
         None, ck.optional(ck.non_negative), "", "tangential over normal contact stiffness ks/kn; unset: 1 / (2 (1 + poisson))"
+    )
+    contact_law: str = setting(
+        "common_plane", ck.choice(*CONTACT_LAWS), "",
+        "normal contact law: common_plane (kn A d on the common plane) or overlap_volume "
+        "(the potential kn V^2 / (2 A_ref) of the overlap volume V: conserves energy)",
     )
     beam_damping: float = setting(0.05, ck.below_one, "", "damping ratio of each beam's axial mode (stiffness-proportional)")
     shear_coefficient: float = setting(0.9, ck.positive, "", "Timoshenko shear coefficient kappa of the circular beam section")

@@ -23,6 +23,8 @@ class Model:
         about the centroid (with mass scaling); the tensor itself is ``host["block_inertia"]``
         (without the scaling; kernels that need it invert this one).
       - ``block_radius`` (N,) m: largest centroid-vertex distance.
+      - ``block_face_area`` (N,) m^2: mean area of the block's four faces (the reference area
+        ``A_ref`` of the overlap-volume contact law).
       - ``block_grain`` (N,) int32: the grain each block was meshed from; ``block_grain_root``
         (N,) int32: the smallest block index of that grain (the fragment label of an unbroken grain).
     Beams (one per pair of face-sharing tets of one grain):
@@ -36,7 +38,9 @@ class Model:
         ``beam_shear_strength`` (Pa).
     Walls: ``wall_normal`` (W,) unit vec3 into the domain, ``wall_friction`` (W,).
     Contact: ``contact_normal_stiffness`` kn (Pa/m), ``contact_shear_stiffness`` ks (Pa/m),
-    ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block).
+    ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block),
+    ``contact_law`` (int: the index of ``material.contact_law`` in :data:`granwarp.material.CONTACT_LAWS`,
+    0 common plane, 1 overlap volume; the contact stages pick their kernels by it).
     Measuring points: ``measure_wall`` (P,) int32, ``measure_center`` (P,) vec3, ``measure_radius`` (P,).
     """
 
@@ -47,6 +51,8 @@ class Model:
         self.wall_count = 0
         self.measure_count = 0
         self.grain_count = 0
+        #: normal contact law, index in granwarp.material.CONTACT_LAWS (0: common plane)
+        self.contact_law = 0
         #: wall index of the pressure plate (-1: none) and of the base it presses against (-1: none)
         self.plate_wall = -1
         self.base_wall = -1
@@ -105,8 +111,9 @@ class State:
         and the fragment sums skip the far pairs of a block without touching their slots.
       - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
       - ``wall_normal_spring`` (N W,) vec2 (J, m): energy stored in the normal spring of each
-        block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``)
-        and its overlap at the last step; sizes the contact dashpot.
+        block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``;
+        under the overlap-volume law the potential ``kn V^2 / (2 A_ref)``) and its overlap at the
+        last step (``V / A_ref`` under that law); sizes the contact dashpot.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation (the elastic
         energy of the beams at the step they broke; the Coulomb slip of the contacts).

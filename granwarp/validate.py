@@ -77,11 +77,12 @@ def grain_motion(model, state):
     return X, V, np.linalg.solve(inertia, L), inertia
 
 
-def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None) -> ImpactResult:
+def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None, contact_law="common_plane", contact_stiffness=None) -> ImpactResult:
     """One unbreakable sphere (``diameter``, ``mesh_size`` m, random orientation from ``seed``)
     arriving at the floor ``z = 0`` with ``velocity`` (m/s, z < 0), no gravity; the contacts have
     ``restitution`` and the floor Coulomb ``friction``; ``floor_stiffness`` Pa/m (None: the
-    material's ``0.1 young / h``); ``dt_safety`` the step as a fraction of the critical one (None:
+    material's ``contact_stiffness``, itself None: ``0.1 young / h``); ``contact_law`` the
+    material's normal contact law; ``dt_safety`` the step as a fraction of the critical one (None:
     the configuration's default). Runs until the floor force has been zero for ``after`` contact
     durations after the contact (the internal vibration is then sampled over several periods)."""
     from . import config as config_mod
@@ -92,12 +93,14 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
         raise GranwarpError(f"velocity must point down onto the floor (z < 0), got {velocity.tolist()}")
     raw = {
         "simulation": {"device": device, "duration": 1.0, "gravity": [0.0, 0.0, 0.0], "seed": int(seed), "block_contact": False},
-        "material": {"young": young, "restitution": restitution, "friction": friction, "unbreakable": True},
+        "material": {"young": young, "restitution": restitution, "friction": friction, "unbreakable": True, "contact_law": contact_law},
         "grains": {"diameter": diameter, "mesh_size": mesh_size, "centers": [[0.0, 0.0, 0.0]], "velocity": velocity.tolist()},
         "output": {"frames": 0},
     }
     if dt_safety is not None:
         raw["simulation"]["dt_safety"] = float(dt_safety)
+    if contact_stiffness is not None:
+        raw["material"]["contact_stiffness"] = float(contact_stiffness)
     cfg = config_mod.validate(raw)
     lo = float(build_grains(cfg)[0][:, 2].min())
     gap = 1.0e-3 * mesh_size

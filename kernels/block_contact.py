@@ -1,4 +1,4 @@
-"""Block-block contact stage: common plane of each candidate pair, penalty force with friction.
+"""Block-block contact stage: common plane (or overlap volume) of each candidate pair, penalty force with friction.
 
 Two passes over the candidate slots of :class:`granwarp.broad_phase.BroadPhase` (slot ``s <
 candidate_start[N]`` holds the pair ``candidate_owner[s] = i < j = candidate_block[s]``): a cheap filter (bounding spheres, face planes) that lists
@@ -17,6 +17,17 @@ the offset only ever decreases (``offset = min(offset, depth)``), so once the bl
 is a plain contact. Pairs that enter the list apart (every pair of two grains, the skin sees to that)
 get offset 0.
 
+Overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel: the law is a
+compile-time constant): pass 2 takes the overlap volume ``V`` of the two tets and its gradient
+(:func:`granwarp.kernels.overlap.tet_tet_overlap`) instead of the common plane, the spring is the
+potential ``W = kn (V - V0)^2 / (2 A_ref)`` (``A_ref`` the smaller of the two blocks' mean face areas,
+``Model.block_face_area``) applied as its exact force and torques
+(:func:`granwarp.kernels.overlap.overlap_wrench`), and the dashpot and the tangential spring act along
+the overlap's normal at its centroid. ``offset`` holds ``V0`` (m^3), the overlap volume of the first
+evaluation, on the same rule. The slot's ``normal_spring`` holds ``(W, V / A_ref)`` and its ``work``
+``W`` plus the tangential spring's work: an opened pair hands only the latter to
+``block_energy_contact_loss`` (``W`` went back into the motion).
+
 Energy (float64 J, see :mod:`granwarp.kernels.contact_force`): the spring work accumulates in the
 slot (``work``, carried over rebuilds like the history: the energy that contact holds); when the pair
 opens, what is left there (the law is not conservative) moves to the bin of the pair's second block
@@ -29,8 +40,9 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
+from .contact_force import COMMON_PLANE, OVERLAP_VOLUME, contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_tet_common_plane
+from .overlap import overlap_wrench, tet_tet_overlap
 from .wall_contact import block_vertices
 
 
@@ -78,6 +90,7 @@ def contact_filter_kernel(
     candidate_owner: wp.array(dtype=wp.int32),
     candidate_start: wp.array(dtype=wp.int32),
     block_count: int,
+    contact_law: int,
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -96,7 +109,8 @@ def contact_filter_kernel(
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
     the expensive pass dense, so no GPU warp waits on one thread's 44-axis search. Also sums the
     stored spring energy of each fragment's contacts with other fragments into
-    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller)."""
+    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller). ``contact_law``:
+    ``Model.contact_law`` (what an opened slot's ``work`` holds)."""
     s = wp.tid()
     if s >= candidate_start[block_count]:
         return
@@ -113,6 +127,9 @@ def contact_filter_kernel(
         b0, b1, b2, b3 = block_vertices(x_j, q_j, block_rest_vertices, j)
         separated = tets_separated_fast(a0, a1, a2, a3, b0, b1, b2, b3)
     if separated:
+        if contact_law == OVERLAP_VOLUME and work[s] != wp.float64(0.0):
+            # the slot's work holds the potential W of its last step, which went back into the motion
+            work[s] = work[s] - wp.float64(normal_spring[s][0])
         history_out[s] = wp.vec3(0.0)
         offset[s] = 0.0
         normal_spring[s] = wp.vec2(0.0)
@@ -131,132 +148,229 @@ def contact_filter_kernel(
     active_slot[slot] = s
 
 
-@wp.kernel
-def block_contact_kernel(
-    # model
-    block_rest_position: wp.array(dtype=wp.vec3),
-    block_rest_vertices: wp.array(dtype=wp.vec3),
-    block_inv_mass: wp.array(dtype=float),
-    normal_stiffness: float,
-    shear_stiffness: float,
-    damping_ratio: float,
-    friction: float,
-    dt: float,
-    # candidates
-    candidate_block: wp.array(dtype=wp.int32),
-    candidate_owner: wp.array(dtype=wp.int32),
-    active_slot: wp.array(dtype=wp.int32),
-    active_count: wp.array(dtype=wp.int32),
-    # state in
-    block_displacement: wp.array(dtype=wp.vec3),
-    block_orientation: wp.array(dtype=wp.quat),
-    block_velocity: wp.array(dtype=wp.vec3),
-    block_angular_velocity: wp.array(dtype=wp.vec3),
-    history_in: wp.array(dtype=wp.vec3),
-    # fragments (FragmentMotion of this step)
-    block_fragment: wp.array(dtype=wp.int32),
-    frag_mass: wp.array(dtype=float),
-    frag_center: wp.array(dtype=wp.vec3),
-    frag_velocity: wp.array(dtype=wp.vec3),
-    frag_angular_velocity: wp.array(dtype=wp.vec3),
-    frag_inv_inertia: wp.array(dtype=wp.mat33),
-    frag_contact_energy: wp.array(dtype=float),
-    # outputs
-    history_out: wp.array(dtype=wp.vec3),
-    offset: wp.array(dtype=float),
-    normal_spring: wp.array(dtype=wp.vec2),
-    block_force: wp.array(dtype=wp.vec3),
-    block_torque: wp.array(dtype=wp.vec3),
-    stats: wp.array(dtype=float),
-    energy_friction: wp.array(dtype=wp.float64),
-    work: wp.array(dtype=wp.float64),
-    block_energy_dashpot: wp.array(dtype=wp.float64),
-    block_energy_contact_loss: wp.array(dtype=wp.float64),
-):
-    """Pass 2: common plane and contact law of each slot that passed :func:`contact_filter_kernel`."""
-    t = wp.tid()
-    if t >= active_count[0]:
-        return
-    s = active_slot[t]
-    i = candidate_owner[s]
-    j = candidate_block[s]
-    x_i = block_rest_position[i] + block_displacement[i]
-    x_j = block_rest_position[j] + block_displacement[j]
-    q_i = block_orientation[i]
-    q_j = block_orientation[j]
-    a0, a1, a2, a3 = block_vertices(x_i, q_i, block_rest_vertices, i)
-    b0, b1, b2, b3 = block_vertices(x_j, q_j, block_rest_vertices, j)
-    cp = tet_tet_common_plane(a0, a1, a2, a3, b0, b1, b2, b3)
-    base = offset[s]
-    if base < 0.0:
-        base = wp.max(cp.depth, 0.0)
-    base = wp.min(base, wp.max(cp.depth, 0.0))
-    offset[s] = base
-    depth = cp.depth - base
-    if depth <= 0.0 or cp.area <= 0.0:
-        history_out[s] = wp.vec3(0.0)
-        normal_spring[s] = wp.vec2(0.0)
-        if work[s] != wp.float64(0.0):
-            wp.atomic_add(block_energy_contact_loss, j, work[s])
-            work[s] = wp.float64(0.0)
-        return
-    arm_i = cp.point - x_i
-    arm_j = cp.point - x_j
-    v_rel = (block_velocity[j] + wp.cross(block_angular_velocity[j], arm_j)) - (
-        block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
-    )
-    spring = normal_stiffness * cp.area * depth
-    # the spring's work since it touched, kn A (d^2 - d_prev^2) / 2 per step (see wall_contact); the
-    # fragments' sums are of the last step, this contact's step is added
-    stored = normal_spring[s]
-    stored_step = 0.5 * normal_stiffness * cp.area * (depth * depth - stored[1] * stored[1])
-    energy = wp.max(stored[0] + stored_step, 0.0)
-    f_i = block_fragment[i]
-    f_j = block_fragment[j]
-    c = float(0.0)
-    v_damp = float(0.0)
-    if f_i != f_j:
-        # two fragments: dashpot on their rigid-body relative velocity at the contact point
-        v_damp = wp.dot(
-            rigid_velocity(f_j, cp.point, frag_center, frag_velocity, frag_angular_velocity)
-            - rigid_velocity(f_i, cp.point, frag_center, frag_velocity, frag_angular_velocity),
-            cp.normal,
-        )
-        inv_m = inverse_point_mass(f_i, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
-            f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
-        )
-        # the pair's stored energy: the smaller of the two fragments' sums over their contacts
-        energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
-        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
-    else:
-        # the two faces of a crack inside one fragment: the blocks are the bodies
-        v_damp = wp.dot(v_rel, cp.normal)
-        c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j], dt)
-    load = contact_law(
-        cp.normal,
-        depth,
-        cp.area,
-        v_rel,
-        history_in[s],
-        normal_stiffness,
-        shear_stiffness,
-        c,
-        v_damp,
-        friction,
-        dt,
-    )
-    history_out[s] = load.tangential
-    normal_spring[s] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), depth)
-    wp.atomic_add(block_force, j, load.force)
-    wp.atomic_add(block_force, i, -load.force)
-    wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
-    wp.atomic_add(block_torque, i, -wp.cross(arm_i, load.force))
-    wp.atomic_add(stats, 0, 1.0)
-    wp.atomic_max(stats, 1, depth)
-    if load.friction_work > 0.0:
-        wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
-    work[s] = work[s] + wp.float64(load.spring_work)
-    wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
+def make_block_contact_kernel(law: int):
+    """The pass-2 kernel of the contact law ``law`` (:data:`COMMON_PLANE` or :data:`OVERLAP_VOLUME`,
+    ``Model.contact_law``): the law is a compile-time constant, so each kernel holds one law's code
+    (the common plane's is the kernel it always was). The overlap-volume kernel is in a module of
+    its own, compiled only when a model uses it."""
+
+    def block_contact_kernel(
+        # model
+        block_rest_position: wp.array(dtype=wp.vec3),
+        block_rest_vertices: wp.array(dtype=wp.vec3),
+        block_inv_mass: wp.array(dtype=float),
+        block_face_area: wp.array(dtype=float),
+        normal_stiffness: float,
+        shear_stiffness: float,
+        damping_ratio: float,
+        friction: float,
+        dt: float,
+        # candidates
+        candidate_block: wp.array(dtype=wp.int32),
+        candidate_owner: wp.array(dtype=wp.int32),
+        active_slot: wp.array(dtype=wp.int32),
+        active_count: wp.array(dtype=wp.int32),
+        # state in
+        block_displacement: wp.array(dtype=wp.vec3),
+        block_orientation: wp.array(dtype=wp.quat),
+        block_velocity: wp.array(dtype=wp.vec3),
+        block_angular_velocity: wp.array(dtype=wp.vec3),
+        history_in: wp.array(dtype=wp.vec3),
+        # fragments (FragmentMotion of this step)
+        block_fragment: wp.array(dtype=wp.int32),
+        frag_mass: wp.array(dtype=float),
+        frag_center: wp.array(dtype=wp.vec3),
+        frag_velocity: wp.array(dtype=wp.vec3),
+        frag_angular_velocity: wp.array(dtype=wp.vec3),
+        frag_inv_inertia: wp.array(dtype=wp.mat33),
+        frag_contact_energy: wp.array(dtype=float),
+        # outputs
+        history_out: wp.array(dtype=wp.vec3),
+        offset: wp.array(dtype=float),
+        normal_spring: wp.array(dtype=wp.vec2),
+        block_force: wp.array(dtype=wp.vec3),
+        block_torque: wp.array(dtype=wp.vec3),
+        stats: wp.array(dtype=float),
+        energy_friction: wp.array(dtype=wp.float64),
+        work: wp.array(dtype=wp.float64),
+        block_energy_dashpot: wp.array(dtype=wp.float64),
+        block_energy_contact_loss: wp.array(dtype=wp.float64),
+    ):
+        """Pass 2: common plane (or overlap volume) and contact law of each slot that passed
+        :func:`contact_filter_kernel`."""
+        t = wp.tid()
+        if t >= active_count[0]:
+            return
+        s = active_slot[t]
+        i = candidate_owner[s]
+        j = candidate_block[s]
+        x_i = block_rest_position[i] + block_displacement[i]
+        x_j = block_rest_position[j] + block_displacement[j]
+        q_i = block_orientation[i]
+        q_j = block_orientation[j]
+        a0, a1, a2, a3 = block_vertices(x_i, q_i, block_rest_vertices, i)
+        b0, b1, b2, b3 = block_vertices(x_j, q_j, block_rest_vertices, j)
+        if wp.static(law == COMMON_PLANE):
+            cp = tet_tet_common_plane(a0, a1, a2, a3, b0, b1, b2, b3)
+            base = offset[s]
+            if base < 0.0:
+                base = wp.max(cp.depth, 0.0)
+            base = wp.min(base, wp.max(cp.depth, 0.0))
+            offset[s] = base
+            depth = cp.depth - base
+            if depth <= 0.0 or cp.area <= 0.0:
+                history_out[s] = wp.vec3(0.0)
+                normal_spring[s] = wp.vec2(0.0)
+                if work[s] != wp.float64(0.0):
+                    wp.atomic_add(block_energy_contact_loss, j, work[s])
+                    work[s] = wp.float64(0.0)
+                return
+            arm_i = cp.point - x_i
+            arm_j = cp.point - x_j
+            v_rel = (block_velocity[j] + wp.cross(block_angular_velocity[j], arm_j)) - (
+                block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
+            )
+            spring = normal_stiffness * cp.area * depth
+            # the spring's work since it touched, kn A (d^2 - d_prev^2) / 2 per step (see wall_contact); the
+            # fragments' sums are of the last step, this contact's step is added
+            stored = normal_spring[s]
+            stored_step = 0.5 * normal_stiffness * cp.area * (depth * depth - stored[1] * stored[1])
+            energy = wp.max(stored[0] + stored_step, 0.0)
+            f_i = block_fragment[i]
+            f_j = block_fragment[j]
+            c = float(0.0)
+            v_damp = float(0.0)
+            if f_i != f_j:
+                # two fragments: dashpot on their rigid-body relative velocity at the contact point
+                v_damp = wp.dot(
+                    rigid_velocity(f_j, cp.point, frag_center, frag_velocity, frag_angular_velocity)
+                    - rigid_velocity(f_i, cp.point, frag_center, frag_velocity, frag_angular_velocity),
+                    cp.normal,
+                )
+                inv_m = inverse_point_mass(f_i, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
+                    f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
+                )
+                # the pair's stored energy: the smaller of the two fragments' sums over their contacts
+                energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
+            else:
+                # the two faces of a crack inside one fragment: the blocks are the bodies
+                v_damp = wp.dot(v_rel, cp.normal)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j], dt)
+            load = contact_law(
+                cp.normal,
+                depth,
+                cp.area,
+                v_rel,
+                history_in[s],
+                normal_stiffness,
+                shear_stiffness,
+                c,
+                v_damp,
+                friction,
+                dt,
+            )
+            history_out[s] = load.tangential
+            normal_spring[s] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), depth)
+            wp.atomic_add(block_force, j, load.force)
+            wp.atomic_add(block_force, i, -load.force)
+            wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
+            wp.atomic_add(block_torque, i, -wp.cross(arm_i, load.force))
+            wp.atomic_add(stats, 0, 1.0)
+            wp.atomic_max(stats, 1, depth)
+            if load.friction_work > 0.0:
+                wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+            work[s] = work[s] + wp.float64(load.spring_work)
+            wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
+        else:
+            # overlap volume V of the two tets (A = i, B = j: normal from i to j), its vector area |dV/dx|
+            # and exact torque; the spring is the potential W = kn (V - V0)^2 / (2 A_ref)
+            ov = tet_tet_overlap(a0, a1, a2, a3, b0, b1, b2, b3)
+            base = offset[s]
+            if base < 0.0:
+                base = wp.max(ov.volume, 0.0)
+            base = wp.min(base, wp.max(ov.volume, 0.0))
+            offset[s] = base
+            volume = ov.volume - base
+            stored = normal_spring[s]
+            if volume <= 0.0 or ov.area <= 0.0:
+                # opened: W went back into the motion, what is left is the tangential spring's work
+                history_out[s] = wp.vec3(0.0)
+                normal_spring[s] = wp.vec2(0.0)
+                left = work[s] - wp.float64(stored[0])
+                if left != wp.float64(0.0):
+                    wp.atomic_add(block_energy_contact_loss, j, left)
+                work[s] = wp.float64(0.0)
+                return
+            a_ref = wp.min(block_face_area[i], block_face_area[j])
+            depth = volume / a_ref  # equivalent overlap (m): kn A depth = W'(V) |dV/dx|
+            normal = ov.normal
+            point = ov.centroid
+            arm_i = point - x_i
+            arm_j = point - x_j
+            v_rel = (block_velocity[j] + wp.cross(block_angular_velocity[j], arm_j)) - (
+                block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
+            )
+            spring = normal_stiffness * ov.area * depth
+            potential = 0.5 * normal_stiffness * volume * depth
+            stored_step = potential - stored[0]
+            energy = potential
+            f_i = block_fragment[i]
+            f_j = block_fragment[j]
+            c = float(0.0)  # noqa: UP018 (Warp: a variable the branches change)
+            v_damp = float(0.0)  # noqa: UP018
+            if f_i != f_j:
+                v_damp = wp.dot(
+                    rigid_velocity(f_j, point, frag_center, frag_velocity, frag_angular_velocity)
+                    - rigid_velocity(f_i, point, frag_center, frag_velocity, frag_angular_velocity),
+                    normal,
+                )
+                inv_m = inverse_point_mass(f_i, point, normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
+                    f_j, point, normal, frag_mass, frag_center, frag_inv_inertia
+                )
+                energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
+            else:
+                v_damp = wp.dot(v_rel, normal)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, block_inv_mass[i] + block_inv_mass[j], dt)
+            load = contact_law(
+                normal,
+                depth,
+                ov.area,
+                v_rel,
+                history_in[s],
+                normal_stiffness,
+                shear_stiffness,
+                c,
+                v_damp,
+                friction,
+                dt,
+            )
+            # the spring as the potential's exact wrench (force and couple), the rest (dashpot along the
+            # normal, tangential spring) at the overlap's centroid
+            f_e, tau_i, tau_j = overlap_wrench(ov, normal_stiffness * depth, x_i, x_j)
+            rest = (load.normal_force - spring) * normal + load.tangential_force
+            history_out[s] = load.tangential
+            normal_spring[s] = wp.vec2(potential, depth)
+            wp.atomic_add(block_force, j, f_e + rest)
+            wp.atomic_add(block_force, i, -(f_e + rest))
+            wp.atomic_add(block_torque, j, tau_j + wp.cross(arm_j, rest))
+            wp.atomic_add(block_torque, i, tau_i - wp.cross(arm_i, rest))
+            wp.atomic_add(stats, 0, 1.0)
+            wp.atomic_max(stats, 1, depth)
+            if load.friction_work > 0.0:
+                wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+            work[s] = work[s] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
+            wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
+
+    if law == COMMON_PLANE:
+        return wp.kernel(block_contact_kernel, name="block_contact_kernel")
+    return wp.kernel(block_contact_kernel, name="block_contact_overlap_kernel", module="unique", enable_backward=False)
+
+
+#: the pass-2 kernels by contact law (index: ``Model.contact_law``)
+BLOCK_CONTACT_KERNELS = (make_block_contact_kernel(COMMON_PLANE), make_block_contact_kernel(OVERLAP_VOLUME))
+block_contact_kernel = BLOCK_CONTACT_KERNELS[COMMON_PLANE]
 
 
 @wp.kernel
@@ -329,6 +443,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
             broad.candidate_owner,
             broad.candidate_start,
             model.block_count,
+            model.contact_law,
             state_in.block_displacement,
             state_in.block_orientation,
             fragments.label,
@@ -337,12 +452,13 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
         device=model.device,
     )
     wp.launch(
-        block_contact_kernel,
+        BLOCK_CONTACT_KERNELS[model.contact_law],
         dim=n,
         inputs=[
             model.block_rest_position,
             model.block_rest_vertices,
             model.block_inv_mass,
+            model.block_face_area,
             model.contact_normal_stiffness,
             model.contact_shear_stiffness,
             model.contact_damping_ratio,

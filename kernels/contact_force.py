@@ -48,23 +48,43 @@ motion can book a little negative work, while a contact's sum over its duration 
 negative while they unload). The springs' energy is booked as work, not as ``kn A d^2 / 2``: the area
 depends on the pose, so that is not the energy the law stores (for a vertex on a wall ``A ~ d^2`` and
 it is twice the work put in).
+
+Overlap-volume law (``material.contact_law = "overlap_volume"``, :mod:`granwarp.kernels.overlap`):
+the normal spring is the potential ``W = kn V^2 / (2 A_ref)`` of the overlap volume ``V`` (m^3),
+``A_ref`` a fixed reference area of the pair (m^2, the smaller mean face area of the two blocks, the
+block's own for a wall), so the callers pass :func:`contact_law` the equivalent overlap
+``d = V / A_ref`` and the area ``A = |dV/dx|`` (the overlap's vector area): ``F_s = kn A d`` is then
+``W'(V) |dV/dx|``, and the normal is the unit vector of ``dV/dx``. The callers apply that spring as
+the exact wrench of the potential (:func:`granwarp.kernels.overlap.overlap_wrench`, a force and a
+couple), and the rest of the load (``normal_force - F_s`` along the normal: the dashpot;
+``tangential_force``) at the overlap's centroid. The normal spring holds ``W`` itself, a function of
+the pose: the callers book ``W`` plus the tangential spring's work (``tangential_work``).
 """
 
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+#: ``Model.contact_law``: the index of ``material.contact_law`` in :data:`granwarp.material.CONTACT_LAWS`
+COMMON_PLANE = wp.constant(0)
+OVERLAP_VOLUME = wp.constant(1)
+
 
 @wp.struct
 class ContactLoad:
     """Force on body ``b`` (the one the normal points to), the new tangential history and the
-    energy of the step (J): dissipated by friction, taken by the dashpot, done on the springs."""
+    energy of the step (J): dissipated by friction, taken by the dashpot, done on the springs.
+    ``force`` is ``normal_force`` (N, along the normal: spring and dashpot) plus ``tangential_force``
+    (N); ``tangential_work`` is the tangential spring's share of ``spring_work`` (J)."""
 
     force: wp.vec3
     tangential: wp.vec3
     friction_work: float
     dashpot_work: float
     spring_work: float
+    normal_force: float
+    tangential_force: wp.vec3
+    tangential_work: float
 
 
 @wp.func
@@ -176,5 +196,8 @@ def contact_law(
     out.friction_work = work
     out.dashpot_work = (spring - f_n) * v_n * dt
     out.spring_work = -(spring * v_n + wp.dot(f_t, v_t)) * dt - work
+    out.normal_force = f_n
+    out.tangential_force = f_t
+    out.tangential_work = -wp.dot(f_t, v_t) * dt - work
     return out
 

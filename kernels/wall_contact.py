@@ -11,6 +11,14 @@ the fragment's effective mass there and the elastic energy of all its contacts w
 (:class:`granwarp.kernels.fragment_motion.FragmentMotion` gives them; each pair keeps its normal
 spring's energy and last overlap in ``wall_normal_spring``).
 
+Under the overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel) the
+normal spring is the potential ``W = k V^2 / (2 A_ref)`` of the volume ``V`` of the tet behind the
+wall (:func:`granwarp.kernels.overlap.tet_halfspace_overlap`; ``k`` the wall's stiffness, ``A_ref``
+the block's mean face area), applied as its exact force and torque; the dashpot and the tangential
+spring act at the overlap's centroid, and a measuring point counts the contact by the section's
+centroid. ``wall_normal_spring`` holds ``(W, V / A_ref)`` and ``wall_contact_work`` ``W`` plus the
+tangential spring's work: an opened pair loses only the latter.
+
 Far pairs cost almost nothing: ``block_wall_mask`` has bit ``k`` set while the block touches wall
 ``k``, and a pair whose bit is clear has zero slots. When the step runs in place (``state_in`` is
 ``state_out``, as :class:`granwarp.Simulation` steps) a block that is beyond its bounding radius from
@@ -35,8 +43,9 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
-from .contact_force import contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
+from .contact_force import COMMON_PLANE, OVERLAP_VOLUME, contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
 from .narrow_phase import tet_halfspace_contact
+from .overlap import overlap_wrench, tet_halfspace_overlap
 
 
 @wp.func
@@ -79,129 +88,228 @@ def open_pair(
     return left
 
 
-@wp.kernel
-def wall_contact_kernel(
-    # model
-    block_rest_position: wp.array(dtype=wp.vec3),
-    block_rest_vertices: wp.array(dtype=wp.vec3),
-    block_radius: wp.array(dtype=float),
-    block_inv_mass: wp.array(dtype=float),
-    wall_normal: wp.array(dtype=wp.vec3),
-    wall_friction: wp.array(dtype=float),
-    wall_stiffness: wp.array(dtype=float),
-    wall_count: int,
-    shear_ratio: float,
-    damping_ratio: float,
-    measure_wall: wp.array(dtype=wp.int32),
-    measure_center: wp.array(dtype=wp.vec3),
-    measure_radius: wp.array(dtype=float),
-    measure_count: int,
-    dt: float,
+@wp.func
+def open_volume_pair(
+    had: int,
     in_place: int,
-    # state in
-    block_displacement: wp.array(dtype=wp.vec3),
-    block_orientation: wp.array(dtype=wp.quat),
-    block_velocity: wp.array(dtype=wp.vec3),
-    block_angular_velocity: wp.array(dtype=wp.vec3),
-    wall_position: wp.array(dtype=wp.vec3d),
-    wall_velocity: wp.array(dtype=wp.vec3),
-    wall_mask_in: wp.array(dtype=wp.int32),
-    wall_tangential_in: wp.array(dtype=wp.vec3),
+    slot: int,
     wall_contact_work_in: wp.array(dtype=wp.float64),
     wall_normal_spring_in: wp.array(dtype=wp.vec2),
-    # fragments (FragmentMotion of this step)
-    block_fragment: wp.array(dtype=wp.int32),
-    frag_mass: wp.array(dtype=float),
-    frag_center: wp.array(dtype=wp.vec3),
-    frag_velocity: wp.array(dtype=wp.vec3),
-    frag_angular_velocity: wp.array(dtype=wp.vec3),
-    frag_inv_inertia: wp.array(dtype=wp.mat33),
-    frag_wall_energy: wp.array(dtype=float),
-    # outputs
-    wall_mask_out: wp.array(dtype=wp.int32),
     wall_tangential_out: wp.array(dtype=wp.vec3),
-    wall_contact_work_out: wp.array(dtype=wp.float64),
     wall_normal_spring_out: wp.array(dtype=wp.vec2),
-    block_force: wp.array(dtype=wp.vec3),
-    block_torque: wp.array(dtype=wp.vec3),
-    wall_force: wp.array(dtype=wp.vec3),
-    measure_force: wp.array(dtype=float),
-    energy_friction: wp.array(dtype=wp.float64),
-    block_energy_dashpot: wp.array(dtype=wp.float64),
-    block_energy_contact_loss: wp.array(dtype=wp.float64),
+    wall_contact_work_out: wp.array(dtype=wp.float64),
 ):
-    i = wp.tid()
-    x = block_rest_position[i] + block_displacement[i]
-    radius = block_radius[i]
-    mask_in = wall_mask_in[i]
-    mask = int(0)
-    dashpot = float(0.0)
+    """:func:`open_pair` under the overlap-volume law: the pair's work holds the potential ``W`` of
+    its last step too, which went back into the motion; the tangential spring's work is what is
+    lost (J)."""
     left = wp.float64(0.0)
-    for k in range(wall_count):
-        slot = i * wall_count + k
-        n = wall_normal[k]
-        p = wp.vec3(wall_position[k])
-        had = (mask_in >> k) & 1
-        if wp.dot(x - p, n) > radius:
-            left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
-            continue
-        q = block_orientation[i]
-        v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
-        cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
-        if cp.depth <= 0.0 or cp.area <= 0.0:
-            left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
-            continue
-        mask = mask | (1 << k)
-        v = block_velocity[i]
-        w = block_angular_velocity[i]
-        f = block_fragment[i]
-        arm = cp.point - x
-        v_rel = v + wp.cross(w, arm) - wall_velocity[k]
-        # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
-        v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
-        inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
-        spring = wall_stiffness[k] * cp.area * cp.depth
-        # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
-        # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
-        # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
-        stored = wall_normal_spring_in[slot]
-        stored_step = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
-        energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
-        c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
-        load = contact_law(
-            n,
-            cp.depth,
-            cp.area,
-            v_rel,
-            wall_tangential_in[slot],
-            wall_stiffness[k],
-            shear_ratio * wall_stiffness[k],
-            c,
-            v_damp,
-            wall_friction[k],
-            dt,
-        )
-        wall_tangential_out[slot] = load.tangential
-        wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
-        wp.atomic_add(block_force, i, load.force)
-        wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
-        wp.atomic_add(wall_force, k, -load.force)
-        if load.friction_work > 0.0:
-            wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
-        dashpot += load.dashpot_work
-        wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
-        for m in range(measure_count):
-            if measure_wall[m] == k:
-                offset = cp.point - measure_center[m]
-                offset = offset - wp.dot(offset, n) * n
-                if wp.length(offset) <= measure_radius[m]:
-                    wp.atomic_add(measure_force, m, wp.dot(load.force, n))
-    if mask != mask_in or in_place == 0:
-        wall_mask_out[i] = mask
-    if dashpot != 0.0:
-        block_energy_dashpot[i] = block_energy_dashpot[i] + wp.float64(dashpot)
-    if left != wp.float64(0.0):
-        block_energy_contact_loss[i] = block_energy_contact_loss[i] + left
+    if had != 0:
+        left = wall_contact_work_in[slot] - wp.float64(wall_normal_spring_in[slot][0])
+    if had != 0 or in_place == 0:
+        wall_tangential_out[slot] = wp.vec3(0.0)
+        wall_normal_spring_out[slot] = wp.vec2(0.0)
+        wall_contact_work_out[slot] = wp.float64(0.0)
+    return left
+
+
+def make_wall_contact_kernel(law: int):
+    """The wall stage's kernel of the contact law ``law`` (:data:`COMMON_PLANE` or
+    :data:`OVERLAP_VOLUME`, ``Model.contact_law``), a compile-time constant: the common plane's is
+    the kernel it always was; the overlap-volume one is in a module of its own, compiled only when a
+    model uses it."""
+
+    def wall_contact_kernel(
+        # model
+        block_rest_position: wp.array(dtype=wp.vec3),
+        block_rest_vertices: wp.array(dtype=wp.vec3),
+        block_radius: wp.array(dtype=float),
+        block_inv_mass: wp.array(dtype=float),
+        block_face_area: wp.array(dtype=float),
+        wall_normal: wp.array(dtype=wp.vec3),
+        wall_friction: wp.array(dtype=float),
+        wall_stiffness: wp.array(dtype=float),
+        wall_count: int,
+        shear_ratio: float,
+        damping_ratio: float,
+        measure_wall: wp.array(dtype=wp.int32),
+        measure_center: wp.array(dtype=wp.vec3),
+        measure_radius: wp.array(dtype=float),
+        measure_count: int,
+        dt: float,
+        in_place: int,
+        # state in
+        block_displacement: wp.array(dtype=wp.vec3),
+        block_orientation: wp.array(dtype=wp.quat),
+        block_velocity: wp.array(dtype=wp.vec3),
+        block_angular_velocity: wp.array(dtype=wp.vec3),
+        wall_position: wp.array(dtype=wp.vec3d),
+        wall_velocity: wp.array(dtype=wp.vec3),
+        wall_mask_in: wp.array(dtype=wp.int32),
+        wall_tangential_in: wp.array(dtype=wp.vec3),
+        wall_contact_work_in: wp.array(dtype=wp.float64),
+        wall_normal_spring_in: wp.array(dtype=wp.vec2),
+        # fragments (FragmentMotion of this step)
+        block_fragment: wp.array(dtype=wp.int32),
+        frag_mass: wp.array(dtype=float),
+        frag_center: wp.array(dtype=wp.vec3),
+        frag_velocity: wp.array(dtype=wp.vec3),
+        frag_angular_velocity: wp.array(dtype=wp.vec3),
+        frag_inv_inertia: wp.array(dtype=wp.mat33),
+        frag_wall_energy: wp.array(dtype=float),
+        # outputs
+        wall_mask_out: wp.array(dtype=wp.int32),
+        wall_tangential_out: wp.array(dtype=wp.vec3),
+        wall_contact_work_out: wp.array(dtype=wp.float64),
+        wall_normal_spring_out: wp.array(dtype=wp.vec2),
+        block_force: wp.array(dtype=wp.vec3),
+        block_torque: wp.array(dtype=wp.vec3),
+        wall_force: wp.array(dtype=wp.vec3),
+        measure_force: wp.array(dtype=float),
+        energy_friction: wp.array(dtype=wp.float64),
+        block_energy_dashpot: wp.array(dtype=wp.float64),
+        block_energy_contact_loss: wp.array(dtype=wp.float64),
+    ):
+        i = wp.tid()
+        x = block_rest_position[i] + block_displacement[i]
+        radius = block_radius[i]
+        mask_in = wall_mask_in[i]
+        mask = int(0)
+        dashpot = float(0.0)
+        left = wp.float64(0.0)
+        for k in range(wall_count):
+            slot = i * wall_count + k
+            n = wall_normal[k]
+            p = wp.vec3(wall_position[k])
+            had = (mask_in >> k) & 1
+            if wp.dot(x - p, n) > radius:
+                left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
+                continue
+            if wp.static(law == COMMON_PLANE):
+                q = block_orientation[i]
+                v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
+                cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
+                if cp.depth <= 0.0 or cp.area <= 0.0:
+                    left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
+                    continue
+                mask = mask | (1 << k)
+                v = block_velocity[i]
+                w = block_angular_velocity[i]
+                f = block_fragment[i]
+                arm = cp.point - x
+                v_rel = v + wp.cross(w, arm) - wall_velocity[k]
+                # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
+                v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+                inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
+                spring = wall_stiffness[k] * cp.area * cp.depth
+                # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
+                # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
+                # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
+                stored = wall_normal_spring_in[slot]
+                stored_step = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
+                energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
+                load = contact_law(
+                    n,
+                    cp.depth,
+                    cp.area,
+                    v_rel,
+                    wall_tangential_in[slot],
+                    wall_stiffness[k],
+                    shear_ratio * wall_stiffness[k],
+                    c,
+                    v_damp,
+                    wall_friction[k],
+                    dt,
+                )
+                wall_tangential_out[slot] = load.tangential
+                wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
+                wp.atomic_add(block_force, i, load.force)
+                wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
+                wp.atomic_add(wall_force, k, -load.force)
+                if load.friction_work > 0.0:
+                    wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                dashpot += load.dashpot_work
+                wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
+                for m in range(measure_count):
+                    if measure_wall[m] == k:
+                        offset = cp.point - measure_center[m]
+                        offset = offset - wp.dot(offset, n) * n
+                        if wp.length(offset) <= measure_radius[m]:
+                            wp.atomic_add(measure_force, m, wp.dot(load.force, n))
+            else:
+                q = block_orientation[i]
+                v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
+                # the overlap of the tet with the solid behind the wall: W = kn V^2 / (2 A_ref), A_ref the block's
+                # mean face area
+                ov = tet_halfspace_overlap(v0, v1, v2, v3, p, n)
+                if ov.volume <= 0.0 or ov.area <= 0.0:
+                    left += open_volume_pair(
+                        had, in_place, slot, wall_contact_work_in, wall_normal_spring_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out
+                    )
+                    continue
+                mask = mask | (1 << k)
+                depth = ov.volume / block_face_area[i]  # equivalent overlap (m): kn A depth = W'(V) |dV/dx|
+                point = ov.centroid
+                v = block_velocity[i]
+                w = block_angular_velocity[i]
+                f = block_fragment[i]
+                arm = point - x
+                v_rel = v + wp.cross(w, arm) - wall_velocity[k]
+                v_damp = wp.dot(rigid_velocity(f, point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+                inv_m = inverse_point_mass(f, point, n, frag_mass, frag_center, frag_inv_inertia)
+                spring = wall_stiffness[k] * ov.area * depth
+                potential = 0.5 * wall_stiffness[k] * ov.volume * depth
+                stored = wall_normal_spring_in[slot]
+                stored_step = potential - stored[0]
+                energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
+                c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
+                load = contact_law(
+                    n,
+                    depth,
+                    ov.area,
+                    v_rel,
+                    wall_tangential_in[slot],
+                    wall_stiffness[k],
+                    shear_ratio * wall_stiffness[k],
+                    c,
+                    v_damp,
+                    wall_friction[k],
+                    dt,
+                )
+                # the spring as the potential's exact wrench, the rest (dashpot, tangential spring) at the centroid
+                f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[k] * depth, x, x)
+                rest = (load.normal_force - spring) * n + load.tangential_force
+                force = f_e + rest
+                wall_tangential_out[slot] = load.tangential
+                wall_normal_spring_out[slot] = wp.vec2(potential, depth)
+                wp.atomic_add(block_force, i, force)
+                wp.atomic_add(block_torque, i, tau + wp.cross(arm, rest))
+                wp.atomic_add(wall_force, k, -force)
+                if load.friction_work > 0.0:
+                    wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                dashpot += load.dashpot_work
+                wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
+                for m in range(measure_count):
+                    if measure_wall[m] == k:
+                        offset = ov.point - measure_center[m]
+                        offset = offset - wp.dot(offset, n) * n
+                        if wp.length(offset) <= measure_radius[m]:
+                            wp.atomic_add(measure_force, m, wp.dot(force, n))
+        if mask != mask_in or in_place == 0:
+            wall_mask_out[i] = mask
+        if dashpot != 0.0:
+            block_energy_dashpot[i] = block_energy_dashpot[i] + wp.float64(dashpot)
+        if left != wp.float64(0.0):
+            block_energy_contact_loss[i] = block_energy_contact_loss[i] + left
+
+    if law == COMMON_PLANE:
+        return wp.kernel(wall_contact_kernel, name="wall_contact_kernel")
+    return wp.kernel(wall_contact_kernel, name="wall_contact_overlap_kernel", module="unique", enable_backward=False)
+
+
+#: the wall stage's kernels by contact law (index: ``Model.contact_law``)
+WALL_CONTACT_KERNELS = (make_wall_contact_kernel(COMMON_PLANE), make_wall_contact_kernel(OVERLAP_VOLUME))
+wall_contact_kernel = WALL_CONTACT_KERNELS[COMMON_PLANE]
 
 
 def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
@@ -210,13 +318,14 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
     if model.block_count == 0 or model.wall_count == 0:
         return
     wp.launch(
-        wall_contact_kernel,
+        WALL_CONTACT_KERNELS[model.contact_law],
         dim=model.block_count,
         inputs=[
             model.block_rest_position,
             model.block_rest_vertices,
             model.block_radius,
             model.block_inv_mass,
+            model.block_face_area,
             model.wall_normal,
             model.wall_friction,
             model.wall_stiffness,

@@ -121,6 +121,11 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     and the sphere. The rig (default :data:`CRUSH_DEFAULTS`; the revision covers it) and the
     orientations used are stored with the result."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
+    # the crush loads the grain through its contacts: another contact law is another calibration
+    # (the default law stays out of the key, so the shipped calibrations keep theirs)
+    law = material.get("contact_law") or "common_plane"
+    if law != "common_plane":
+        mat["contact_law"] = law
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
