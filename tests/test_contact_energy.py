@@ -1,0 +1,266 @@
+"""Energy of the overlap-volume normal contact law (``material.contact_law = "overlap_volume"``).
+
+The normal spring is the potential ``W = kn V^2 / (2 A_ref)`` of the overlap volume (see
+``granwarp.kernels.contact_force``), applied as its exact force and torque: an elastic impact gives
+back the kinetic energy it took, and the books hold ``W`` itself. The common plane's ``kn A d`` is
+not a potential: the same elastic spheres gain kinetic energy on the floor (printed with ``-s``).
+Coarse meshes (4 cm spheres of 1.5 cm tets, 78 blocks), no gravity unless said.
+"""
+
+import textwrap
+
+import numpy as np
+import pytest
+from granwarp.kernels.overlap import tet_overlap
+from helpers import DEVICES
+from test_overlap import edge_edge_pairs, random_pairs, vertex_vertex_pairs
+
+import granwarp as gw
+from granwarp.builder import Material, ModelBuilder
+from granwarp.contacts import Contacts
+from granwarp.mesh import instance_grains, matrix_to_quat, mesh_sphere, quat_to_matrix, random_quaternions
+from granwarp.simulation import diagnostics, energy_budget
+from granwarp.solver import Solver
+
+DIAMETER, MESH = 0.04, 0.015
+ELASTIC = {"restitution": 1.0, "friction": 0.0, "unbreakable": True}
+
+
+def grain_kinetic(model, state):
+    """Kinetic energy (J) of each grain: translation plus rotation of its blocks (from the state)."""
+    v = state.block_velocity.numpy().astype(np.float64)
+    w = state.block_angular_velocity.numpy().astype(np.float64)
+    L = state.block_angular_momentum.numpy().astype(np.float64)
+    e = 0.5 * model.host["block_mass"] * np.einsum("ni,ni->n", v, v) + 0.5 * np.einsum("ni,ni->n", w, L)
+    return np.bincount(model.host["block_grain"], weights=e, minlength=model.grain_count)
+
+
+def floor_impacts(law, count, device, seed=0, dt_safety=0.9):
+    """``count`` elastic spheres in random orientations (from ``seed``) side by side, each arriving
+    at the floor at 1 m/s, no block contact. Returns each grain's kinetic energy after / before."""
+    template = mesh_sphere(DIAMETER, MESH)
+    quats = random_quaternions(count, np.random.default_rng(seed))
+    centers = np.c_[1.5 * DIAMETER * np.arange(count), np.zeros((count, 2))]
+    points, tets, grain = instance_grains(template, centers, np.ones(count), quats)
+    lowest = np.full(count, np.inf)
+    np.minimum.at(lowest, grain, points[tets][:, :, 2].min(axis=1))
+    points[:, 2] -= lowest[_point_grain(tets, grain, len(points))] - 1.0e-6  # 1 um above the floor
+    b = ModelBuilder(Material(contact_law=law, **ELASTIC), gravity=(0.0, 0.0, 0.0))
+    b.add_grains(points, tets, grain, velocity=(0.0, 0.0, -1.0))
+    b.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), friction=0.0, name="floor")
+    model = b.finalize(device)
+    state, control, solver = model.state(), model.control(), Solver(model)
+    dt = dt_safety * model.dt_critical
+    before = grain_kinetic(model, state)
+    touched = np.zeros(count, bool)
+    for _ in range(2000):
+        for _ in range(50):
+            solver.step(state, state, control, None, dt)
+        touching = np.bincount(model.host["block_grain"], weights=state.block_wall_mask.numpy() != 0, minlength=count) > 0
+        touched |= touching
+        if touched.all() and not touching.any():
+            break
+    else:
+        raise AssertionError("the impacts did not end")
+    return grain_kinetic(model, state) / before
+
+
+def _point_grain(tets, grain, n):
+    """The grain of each point (n,) from its tets."""
+    out = np.zeros(n, int)
+    out[tets.ravel()] = np.repeat(grain, 4)
+    return out
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_elastic_floor_impacts_keep_their_kinetic_energy(device):
+    """Check that elastic meshed spheres in 20 random orientations leave the floor with at most
+    1.002 of their kinetic energy under the overlap-volume law (the common plane gains more in
+    some orientations: its twin on the first three orientations is the check that this can fail)."""
+    ratio = floor_impacts("overlap_volume", 20, device)
+    print(f"\noverlap volume: kinetic energy after / before {ratio.min():.6f} - {ratio.max():.6f}")
+    assert np.all(ratio <= 1.002)
+    assert np.all(ratio > 0.99)  # the impacts happened and little went into vibration
+    plane = floor_impacts("common_plane", 3, device)
+    print(f"common plane (first 3): {np.array2string(plane, precision=5)}")
+    assert plane.max() > 1.002
+
+
+def pair_model(A, B, law, device, spacing=0.03):
+    """Blocks A[k], B[k] (n, 4, 3) m, each its own grain, the pairs on a grid ``spacing`` apart, B
+    built at rest turned and shifted away and placed back onto B by the state's displacement and
+    orientation. Returns model and state."""
+    n = A.shape[0]
+    rng = np.random.default_rng(1)
+    side = int(np.ceil(np.cbrt(n)))
+    offset = spacing * np.stack(np.unravel_index(np.arange(n), (side, side, side)), axis=1)
+    R = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))[:, None, None]
+    cb = B.mean(axis=1)
+    shift = np.array([0.0, 0.5 * spacing, 0.0])
+    B_rest = cb[:, None, :] + np.einsum("nji,nkj->nki", R, B - cb[:, None, :]) + shift  # R^T (B - c_B)
+    points = np.concatenate([(A + offset[:, None, :]).reshape(-1, 3), (B_rest + offset[:, None, :]).reshape(-1, 3)])
+    tets = np.arange(8 * n).reshape(2 * n, 4)
+    b = ModelBuilder(Material(contact_law=law, **ELASTIC), gravity=(0.0, 0.0, 0.0))
+    b.add_grains(points, tets, np.arange(2 * n))
+    model = b.finalize(device)
+    state = model.state()
+    u = np.zeros((2 * n, 3))
+    u[n:] = -shift
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (2 * n, 1))
+    q[n:] = matrix_to_quat(R)
+    state.block_displacement.assign(u.astype(np.float32))
+    state.block_orientation.assign(q.astype(np.float32))
+    return model, state
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_every_overlapping_pair_gets_its_force_and_torque(device):
+    """Check that through the block-contact stage every overlapping pair (random, deep, vertex-vertex
+    and edge-edge overlaps of 5 mm tets; nested and identical pairs have no gradient and are left out)
+    gets the force kn (V / A_ref) dV/dx and the exact torques of the overlap, equal and opposite."""
+    rng = np.random.default_rng(3)
+    parts = [random_pairs(rng, 40, 0.9), random_pairs(rng, 20, 0.2)]
+    parts += [vertex_vertex_pairs(rng, 20, rng.uniform(0.01, 0.3, 20)), edge_edge_pairs(rng, 20, rng.uniform(0.01, 0.3, 20))]
+    A = 5.0e-3 * np.concatenate([p[0] for p in parts])
+    B = 5.0e-3 * np.concatenate([p[1] for p in parts])
+    n = A.shape[0]
+    model, state = pair_model(A, B, "overlap_volume", device)
+    contacts = Contacts(model)
+    contacts.build(state)
+    contacts.offset.fill_(0.0)  # pairs that overlap on their first evaluation count as new contacts
+    Solver(model).step(state, state, model.control(), contacts, 1.0e-12)
+    force = state.block_force.numpy().astype(np.float64)
+    torque = state.block_torque.numpy().astype(np.float64)
+    # the pairs as the kernel sees them: vertices from the state's pose
+    x = model.host["block_rest_position"] + state.block_displacement.numpy()
+    verts = x[:, None, :] + np.einsum("nij,nkj->nki", quat_to_matrix(state.block_orientation.numpy().astype(np.float64)), model.host["block_rest_vertices"])
+    ref = tet_overlap(verts[:n], verts[n:], device=device)
+    overlapping = ref["volume"] > 0
+    assert overlapping.sum() > 0.8 * n
+    a_ref = np.minimum(model.host["block_face_area"][:n], model.host["block_face_area"][n:])
+    k = model.contact_normal_stiffness * ref["volume"] / a_ref  # W'(V), Pa
+    scale = (k * ref["area"])[:, None]  # N
+    size = np.linalg.norm(A[:, 0] - A[:, 1], axis=1)[:, None]  # m
+    assert np.all(np.linalg.norm(force[n:][overlapping], axis=1) > 0.0)
+    assert np.all(force[n:][~overlapping] == 0.0)
+    # the kernel's vertices and the reference's differ by the float32 rounding of the pose
+    o = overlapping
+    scale, size = scale[o, 0], size[o, 0]
+    err_f = np.linalg.norm(force[n:][o] - k[o, None] * ref["force_b"][o], axis=1) / scale
+    err_tb = np.linalg.norm(torque[n:][o] - k[o, None] * ref["torque_b"][o], axis=1) / (scale * size)
+    err_ta = np.linalg.norm(torque[:n][o] - k[o, None] * ref["torque_a"][o], axis=1) / (scale * size)
+    print(f"\n{o.sum()} of {n} pairs overlap; errors: force {err_f.max():.1e} of kn V |S| / A_ref, torques {err_tb.max():.1e} {err_ta.max():.1e} of it times the edge")
+    np.testing.assert_array_equal(force[:n], -force[n:])
+    assert err_f.max() < 1e-3 and err_tb.max() < 1e-3 and err_ta.max() < 1e-3
+
+
+def pair_potential(model, state, contacts):
+    """Sum of kn V^2 / (2 A_ref) (J) over the candidate pairs of ``contacts``, from the host
+    overlap of their current pose (independent of the books)."""
+    total = contacts.broad.candidate_start.numpy()[-1]
+    i = contacts.broad.candidate_owner.numpy()[:total]
+    j = contacts.broad.candidate_block.numpy()[:total]
+    x = model.host["block_rest_position"] + state.block_displacement.numpy()
+    R = quat_to_matrix(state.block_orientation.numpy().astype(np.float64))
+    verts = x[:, None, :] + np.einsum("nij,nkj->nki", R, model.host["block_rest_vertices"])
+    volume = tet_overlap(verts[i], verts[j], device=model.device)["volume"]
+    a_ref = np.minimum(model.host["block_face_area"][i], model.host["block_face_area"][j])
+    return float(np.sum(0.5 * model.contact_normal_stiffness * volume**2 / a_ref))
+
+
+def two_spheres(device, law="overlap_volume", **material):
+    """Two coarse spheres meeting at 1 m/s, 3 mm off-centre (no gravity, no walls): a Simulation."""
+    raw = {
+        "simulation": {"device": device, "duration": 1.0, "gravity": [0.0, 0.0, 0.0], "seed": 4, "dt_safety": 0.9},
+        "material": dict(ELASTIC, contact_law=law, **material),
+        "grains": {"diameter": DIAMETER, "mesh_size": MESH, "centers": [[-0.0201, 0.0, 0.0], [0.0201, 0.0, 0.003]], "velocity": [[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]]},
+        "output": {"frames": 0},
+    }
+    return gw.Simulation(gw.config.validate(raw), device=device)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_elastic_sphere_collision_conserves_energy(device):
+    """Check that two elastic spheres colliding under the overlap-volume law hold in their contacts
+    the potential of their overlaps, close their energy budget to 2e-3 during the contact and 1e-4
+    after it, and part with at most 1.002 of their kinetic energy."""
+    sim = two_spheres(device)
+    model = sim.model
+    before = grain_kinetic(model, sim.state).sum()
+    touched = held = 0
+    worst = 0.0
+    for _ in range(1000):
+        sim.advance(100)
+        active = sim.contacts.read_stats()[0]
+        d = diagnostics(model, sim.state, sim.contacts)
+        balance = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)["energy_balance_error"]
+        worst = max(worst, abs(balance))
+        if active:
+            touched += 1
+            if touched == 15:  # deep in the contact: the books against the overlaps of this pose
+                sim.solver.step(sim.state, sim.state, sim.control, sim.contacts, 1.0e-15)
+                d = diagnostics(model, sim.state, sim.contacts)
+                # without friction the tangential spring of each step is cut to zero: it books as
+                # negative work the little (kt (vt dt)^2 / 2) it hands to friction, nothing else
+                held = d["energy_contact_elastic"] + d["energy_contact_nonconservative"] + d["energy_friction"]
+                np.testing.assert_allclose(held, pair_potential(model, sim.state, sim.contacts), rtol=1e-4)
+        elif touched:
+            break
+    else:
+        raise AssertionError("the collision did not end")
+    after = grain_kinetic(model, sim.state).sum()
+    print(f"\ncontact held {held / before:.3f} of the kinetic energy; after / before {after / before:.6f}; worst balance {worst:.1e}; "
+          f"friction {d['energy_friction'] / before:.1e}, non-conservative {d['energy_contact_nonconservative'] / before:.1e} of it")
+    assert held > 0.05 * before
+    # symplectic Euler's velocities lag the positions by half a step: the books are off by O(dt)
+    # while the contact works (6.8e-4 measured), and close again when it has opened
+    assert worst < 2e-3
+    end = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)["energy_balance_error"]
+    assert abs(end) < 1e-4
+    assert 0.99 < after / before <= 1.002
+    # nothing is lost but what the tangential springs handed to friction (above)
+    assert abs(d["energy_contact_nonconservative"] + d["energy_friction"]) < 1e-9 * before
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_overlap_law_drop_closes_its_energy_budget(device, tmp_path):
+    """Check that a sphere dropped on the floor under the overlap-volume law (restitution 0.5,
+    friction 0.5, gravity) closes its history's energy budget within 1% at every row."""
+    config = tmp_path / "drop.toml"
+    config.write_text(textwrap.dedent(f"""
+        [simulation]
+        device = "{device}"
+        duration = 2.5e-3
+        output_interval = 1.0e-4
+        dt_safety = 0.9
+        block_contact = false
+
+        [material]
+        contact_law = "overlap_volume"
+        restitution = 0.5
+        friction = 0.5
+        unbreakable = true
+
+        [grains]
+        diameter = {DIAMETER}
+        mesh_size = {MESH}
+        centers = [[0.0, 0.0, 0.0201]]
+        velocity = [0.0, 0.0, -1.0]
+
+        [[walls]]
+        point = [0.0, 0.0, 0.0]
+        normal = [0.0, 0.0, 1.0]
+        friction = 0.5
+
+        [output]
+        frames = 0
+    """))
+    result = gw.Simulation(gw.load_config(config), out_dir=tmp_path / "out").run()
+    h = gw.read_history(tmp_path / "out" / "history.csv")
+    s = result.summary
+    print(f"\nbalance error: worst {np.abs(h['energy_balance_error']).max():.1e}; dashpot {s['energy_dashpot']:.2e} J, "
+          f"friction {s['energy_friction']:.2e} J, non-conservative {s['energy_contact_nonconservative']:.1e} J, rebound {h['velocity_z'][-1]:.3f} m/s")
+    assert h["velocity_z"][-1] > 0.3  # it bounced
+    assert s["energy_dashpot"] > 0.1 * h["kinetic_energy"][0]
+    assert np.all(np.abs(h["energy_balance_error"]) < 0.01)
