@@ -1,12 +1,15 @@
 """Calibration: the static stiffness operator, the virtual compression, the inverse and its cache,
 the beam parameters of a calibrated material, and the calibrate subcommand."""
 
+import json
+
 import numpy as np
 import pytest
 from granwarp.kernels.beam import launch_beam_forces
 from helpers import DEVICES
 
 from granwarp.builder import Material, ModelBuilder
+from granwarp.calibration.cache import PACKAGED_CALIBRATIONS, lookup, strength_params
 from granwarp.calibration.stiffness import (
     StiffnessOperator,
     calibrate_stiffness,
@@ -197,3 +200,16 @@ def test_cli_refuses_bad_jobs_and_start(tmp_path, capsys, flag):
     assert main(["calibrate", str(src), "--quiet", *flag]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and flag[0].split("=")[0] in err[0]
+
+
+def test_strength_key_names_only_a_non_default_contact_law(cache):
+    """Keep the strength calibrations' keys of the default contact law (the shipped ones still match)
+    and give another contact law calibrations of its own."""
+    entry = next(e for e in json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"] if e["kind"] == "strength")
+    params = entry["params"]
+    material = dict(params["material"], contact_law="common_plane")
+    assert strength_params(material, params["diameter"], params["mesh_size"]) == params
+    assert lookup("strength", params) == entry["result"]
+    other = strength_params(dict(material, contact_law="overlap_volume"), params["diameter"], params["mesh_size"])
+    assert other["material"]["contact_law"] == "overlap_volume"
+    assert lookup("strength", other) is None

@@ -50,6 +50,7 @@ BAD = [
     ("bad vector", GOOD.replace("normal = [0.0, 0.0, 1.0]", "normal = [0.0, 1.0]"), (), "walls[0].normal"),
     ("zero normal", GOOD.replace("normal = [0.0, 0.0, 1.0]", "normal = [0.0, 0.0, 0.0]"), (), "walls[0].normal"),
     ("bad device", GOOD, ("--device", "tpu"), "simulation.device"),
+    ("unknown contact law", GOOD + '[material]\ncontact_law = "overlap"\n', (), "did you mean 'overlap_volume'"),
     ("bad toml", GOOD + "[simulation\n", (), "invalid TOML"),
 ]
 
