@@ -126,6 +126,11 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     ``weibull_modulus``) join the key only when set, so the brittle calibrations keep their keys."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
     mat.update({k: material[k] for k in _BOND_LAW_KEYS if material.get(k) is not None})
+    # the crush loads the grain through its contacts: another contact law is another calibration
+    # (the default law stays out of the key, so the shipped calibrations keep theirs)
+    law = material.get("contact_law") or "common_plane"
+    if law != "common_plane":
+        mat["contact_law"] = law
     return {"material": mat, "diameter": float(diameter), "mesh_size": float(mesh_size)}
 
 
