@@ -12,14 +12,15 @@ import textwrap
 import numpy as np
 import pytest
 from helpers import DEVICES
-from test_overlap import edge_edge_pairs, random_pairs, vertex_vertex_pairs
+from tet_pairs import edge_edge_pairs, random_pairs, vertex_vertex_pairs
 
 import granwarp as gw
 from granwarp.builder import Material, ModelBuilder
 from granwarp.contacts import Contacts
+from granwarp.diagnostics import diagnostics, energy_budget
+from granwarp.geometry import quat_to_matrix
 from granwarp.kernels.overlap import tet_overlap
-from granwarp.mesh import instance_grains, matrix_to_quat, mesh_sphere, quat_to_matrix, random_quaternions
-from granwarp.simulation import diagnostics, energy_budget
+from granwarp.mesh import instance_grains, matrix_to_quat, mesh_sphere, random_quaternions
 from granwarp.solver import Solver
 
 DIAMETER, MESH = 0.04, 0.015
