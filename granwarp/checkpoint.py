@@ -178,10 +178,11 @@ def read_checkpoint(path) -> dict:
         data = dict(data)
         data["state/block_wall_mask"] = _derived_wall_mask(data["state/wall_normal_spring"], data)
         version = 5
-    if version == 5 and "state/beam_intact" in data and "state/beam_damage" not in data:
+    if version == 5:
         # version 5 had brittle bonds only: no damage but on the broken beams
-        data = dict(data)
-        data["state/beam_damage"] = (1 - np.asarray(data["state/beam_intact"])).astype(np.float32)
+        if "state/beam_intact" in data and "state/beam_damage" not in data:
+            data = dict(data)
+            data["state/beam_damage"] = (1 - np.asarray(data["state/beam_intact"])).astype(np.float32)
         version = FORMAT_VERSION
     if version != FORMAT_VERSION:
         raise CheckpointError(
