@@ -47,3 +47,20 @@ def momenta(model, state):
     spin = np.einsum("nij,njk,nlk,nl->ni", R, model.host["block_inertia"] * model.mass_scaling, R, w)
     L = (m[:, None] * np.cross(x, v)).sum(0) + spin.sum(0)
     return p, L
+
+#: one coarse grain (50 blocks) landing on a floor at 1 m/s: 8 steps, frames at the start and the end
+TINY_RUN = """
+[simulation]
+duration = 4.0e-7
+dt = 5.0e-8
+[grains]
+diameter = 0.02
+mesh_size = 0.008
+centers = [[0.0, 0.0, 0.0101]]
+velocity = [0.0, 0.0, -1.0]
+[[walls]]
+point = [0.0, 0.0, 0.0]
+normal = [0.0, 0.0, 1.0]
+[output]
+frames = 1
+"""

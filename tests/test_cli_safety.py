@@ -12,6 +12,7 @@ import sys
 import textwrap
 
 import pytest
+from helpers import TINY_RUN
 
 import granwarp.output
 import granwarp.simulation
@@ -24,26 +25,8 @@ from granwarp.output import (
     read_history,
 )
 
-# one coarse grain (50 blocks) on a floor, a few steps, frames at the start and the end
-TINY = """
-[simulation]
-device = "cpu"
-duration = 4.0e-7
-dt = 5.0e-8
-[grains]
-diameter = 0.02
-mesh_size = 0.008
-centers = [[0.0, 0.0, 0.0101]]
-velocity = [0.0, 0.0, -1.0]
-[[walls]]
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-[output]
-frames = 1
-"""
 
-
-def _config(folder, text=TINY, name="tiny.toml"):
+def _config(folder, text=TINY_RUN, name="tiny.toml"):
     path = folder / name
     path.write_text(textwrap.dedent(text))
     return path
@@ -120,12 +103,12 @@ def test_empty_existing_folder_is_used(tmp_path, capsys):
 def test_overwrite_leaves_no_stale_frames(run_dir, tmp_path, capsys):
     """Rerun with --overwrite and fewer frames; check only the new run's files remain (no stale VTU, sieve folder)."""
     old = tmp_path / "old.toml"
-    old.write_text(textwrap.dedent(TINY.replace("frames = 1", "frames = 4")))
+    old.write_text(textwrap.dedent(TINY_RUN.replace("frames = 1", "frames = 4")))
     out = tmp_path / "run"
     assert main(["run", str(old), "--out", str(out), "--quiet"]) == 0
     assert main(["sieve", str(out), "--frame", "0"]) == 0
     assert len(list((out / "frames").glob("*.vtu"))) == 5 and (out / "sieve_frame_0").is_dir()
-    new = TINY.replace("duration = 4.0e-7", "duration = 2.0e-7")
+    new = TINY_RUN.replace("duration = 4.0e-7", "duration = 2.0e-7")
     code = main(["run", str(_config(tmp_path, new)), "--out", str(out), "--overwrite", "--quiet"])
     assert code == 0, capsys.readouterr().err
     listed = sorted(name for _, name in pvd_entries(out))
@@ -138,7 +121,7 @@ def test_overwrite_keeps_the_old_run_when_the_config_fails(run_dir, tmp_path, ca
     """Give --overwrite with a mesh that cannot be made; check the error line and that the old run is untouched."""
     run = _copy_run(run_dir, tmp_path)
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
-    bad = _config(tmp_path, TINY.replace("mesh_size = 0.008", "mesh_size = 0.05"))
+    bad = _config(tmp_path, TINY_RUN.replace("mesh_size = 0.008", "mesh_size = 0.05"))
     code = main(["run", str(bad), "--out", str(run), "--overwrite", "--quiet"])
     _one_error_line(capsys, code, "grains.mesh_size")
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
@@ -161,7 +144,7 @@ def test_overwrite_refuses_to_delete_the_config_it_runs(tmp_path, capsys, no_bui
     config = _config(out, name="config.toml")
     code = main(["run", str(config), "--out", str(out), "--overwrite", "--quiet"])
     _one_error_line(capsys, code, "which this run reads")
-    assert config.read_text() == textwrap.dedent(TINY)
+    assert config.read_text() == textwrap.dedent(TINY_RUN)
 
 
 def test_overwrite_with_resume_is_refused(run_dir, capsys):
@@ -207,10 +190,10 @@ def test_unwritable_out_is_refused_before_meshing(tmp_path, capsys, no_build, ki
 def test_latin1_config_is_one_line(tmp_path, capsys, no_build):
     """Report a config with a Latin-1 comment as one line naming the file, the line and UTF-8."""
     path = tmp_path / "latin1.toml"
-    path.write_bytes(textwrap.dedent(TINY).encode() + "# b\xe9ton arm\xe9\n".encode("latin-1"))
+    path.write_bytes(textwrap.dedent(TINY_RUN).encode() + "# b\xe9ton arm\xe9\n".encode("latin-1"))
     code = main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"])
     line = _one_error_line(capsys, code, str(path), "UTF-8", "0xe9")
-    assert f"line {textwrap.dedent(TINY).count(chr(10)) + 1}" in line
+    assert f"line {textwrap.dedent(TINY_RUN).count(chr(10)) + 1}" in line
 
 
 # ----------------------------------------------------------------------------- a full disk
@@ -360,7 +343,7 @@ def test_quiet_prints_nothing_on_success(tmp_path):
 
 def test_quiet_still_prints_errors(tmp_path):
     """Run a bad config with --quiet in a fresh process; check stderr is exactly the one error line."""
-    config = _config(tmp_path, TINY.replace("duration = 4.0e-7", "duration = -1.0"))
+    config = _config(tmp_path, TINY_RUN.replace("duration = 4.0e-7", "duration = -1.0"))
     proc = subprocess.run(
         [sys.executable, "-m", "granwarp.cli", "run", str(config), "--out", str(tmp_path / "o"), "--quiet"],
         capture_output=True,

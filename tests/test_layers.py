@@ -20,8 +20,6 @@ SOURCES = {"granwarp": ROOT / "granwarp", "granwarp.kernels": ROOT / "kernels"}
 #: Edges ``(importer, imported)`` of circles between modules outside the command line and the
 #: post-processing layer, kept out of the check until those modules are reworked; each one must still
 #: exist (drop it from here once it is gone).
-#: edges that close a circle and are still to be cut (none: keep it empty)
-PENDING: set = set()
 
 
 def module_files() -> dict[str, Path]:
@@ -131,16 +129,10 @@ def _describe(edges, component):
 
 
 def test_no_circles_between_modules():
-    """Refuse a circle in the import graph, function-level imports included (but the PENDING edges)."""
+    """Refuse a circle in the import graph, function-level imports included."""
     edges = import_edges()
-    remaining = circles({(a, b) for a, b, *_ in edges} - PENDING)
+    remaining = circles({(a, b) for a, b, *_ in edges})
     assert not remaining, "import circles: " + "; ".join(_describe(edges, c) for c in remaining)
-
-
-def test_pending_edges_still_exist():
-    """Refuse a PENDING edge that the package no longer has (remove it from PENDING)."""
-    pairs = {(a, b) for a, b, *_ in import_edges()}
-    assert not PENDING - pairs, f"gone from the package, remove from PENDING: {sorted(PENDING - pairs)}"
 
 
 def test_library_never_imports_the_cli():

@@ -4,34 +4,17 @@ import textwrap
 
 import numpy as np
 import pytest
-from helpers import bipyramid
+from helpers import TINY_RUN, bipyramid
 
 from granwarp.cli import main
 from granwarp.render import COLORS, VIEWS, boundary_faces
-
-# one coarse grain resting on a floor: 50 blocks, 2 frames
-RUN = """
-[simulation]
-duration = 4.0e-7
-dt = 5.0e-8
-[grains]
-diameter = 0.02
-mesh_size = 0.008
-centers = [[0.0, 0.0, 0.0101]]
-velocity = [0.0, 0.0, -1.0]
-[[walls]]
-point = [0.0, 0.0, 0.0]
-normal = [0.0, 0.0, 1.0]
-[output]
-frames = 1
-"""
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("render")
     config = root / "run.toml"
-    config.write_text(textwrap.dedent(RUN))
+    config.write_text(textwrap.dedent(TINY_RUN))
     assert main(["run", str(config), "--out", str(root / "run"), "--quiet"]) == 0
     return root / "run"
 
