@@ -20,11 +20,14 @@ get offset 0.
 Overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel: the law is a
 compile-time constant): pass 2 takes the overlap volume ``V`` of the two tets and its gradient
 (:func:`granwarp.kernels.overlap.tet_tet_overlap`) instead of the common plane, the spring is the
-potential ``W = kn (V - V0)^2 / (2 A_ref)`` (``A_ref`` the smaller of the two blocks' mean face areas,
-``Model.block_face_area``) applied as its exact force and torques
-(:func:`granwarp.kernels.overlap.overlap_wrench`), and the dashpot and the tangential spring act along
-the overlap's normal at its centroid. ``offset`` holds ``V0`` (m^3), the overlap volume of the first
-evaluation, on the same rule. The slot's ``normal_spring`` holds ``(W, V / A_ref)`` and its ``work``
+potential ``W = kn V d / 2``, ``d = max(d_v, V / A_ref)`` (``d_v`` the deepest vertex's depth,
+``A_ref`` the smaller of the two blocks' mean face areas, ``Model.block_face_area``; see
+:mod:`granwarp.kernels.contact_force`) applied as its exact force and torques
+(:func:`granwarp.kernels.overlap.overlap_wrench` and the deepest vertex's push), and the dashpot and
+the tangential spring act along the overlap's normal at its centroid. ``offset`` holds ``V0``
+(m^3), the overlap volume of the first evaluation, on the same rule; such a pair pushes on
+``V - V0`` with ``d = (V - V0) / A_ref``. The slot's ``normal_spring`` holds ``(W, F_s / (kn A))``
+(the spring's force as an equivalent overlap; the contact normal is that force's direction) and its ``work``
 ``W`` plus the tangential spring's work: an opened pair hands only the latter to
 ``block_energy_contact_loss`` (``W`` went back into the motion).
 
@@ -38,7 +41,15 @@ global address that every contact of a GPU step would queue on).
 
 import warp as wp
 
-from .contact_force import COMMON_PLANE, OVERLAP_VOLUME, contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
+from .contact_force import (
+    COMMON_PLANE,
+    OVERLAP_VOLUME,
+    contact_law,
+    energy_dashpot,
+    inverse_point_mass,
+    overlap_spring,
+    rigid_velocity,
+)
 from .narrow_phase import tet_tet_common_plane
 from .overlap import overlap_wrench, tet_tet_overlap
 from .wall_contact import block_vertices
@@ -284,7 +295,7 @@ def make_block_contact_kernel(law: int):
             wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
         else:
             # overlap volume V of the two tets (A = i, B = j: normal from i to j), its vector area |dV/dx|
-            # and exact torque; the spring is the potential W = kn (V - V0)^2 / (2 A_ref)
+            # and exact torque; the spring is the potential W = kn V d / 2 (see overlap_spring)
             ov = tet_tet_overlap(a0, a1, a2, a3, b0, b1, b2, b3)
             base = offset[s]
             if base < 0.0:
@@ -303,16 +314,30 @@ def make_block_contact_kernel(law: int):
                 work[s] = wp.float64(0.0)
                 return
             a_ref = wp.min(block_face_area[i], block_face_area[j])
-            depth = volume / a_ref  # equivalent overlap (m): kn A depth = W'(V) |dV/dx|
+            # W = kn V d / 2, d = max(d_v, V / A_ref) (d_v: the deepest vertex; not for a pair that started
+            # overlapping, whose V counts from its first overlap)
+            vertex_depth = ov.depth
+            if base > 0.0:
+                vertex_depth = 0.0
+            law_w = overlap_spring(volume, vertex_depth, a_ref)
+            # the spring: the overlap's wrench times dW/dV plus the deepest vertex's push dW/dd_v along its
+            # face normal; the contact normal is the direction of their sum (the dashpot acts along it, the
+            # tangential spring across it)
+            f_e, tau_i, tau_j = overlap_wrench(ov, normal_stiffness * law_w[0], x_i, x_j)
+            push = (normal_stiffness * law_w[1]) * ov.depth_normal  # on j at the deepest vertex (N)
+            elastic = f_e + push
+            spring = wp.length(elastic)
             normal = ov.normal
+            if spring > 0.0:
+                normal = elastic / spring
             point = ov.centroid
             arm_i = point - x_i
             arm_j = point - x_j
             v_rel = (block_velocity[j] + wp.cross(block_angular_velocity[j], arm_j)) - (
                 block_velocity[i] + wp.cross(block_angular_velocity[i], arm_i)
             )
-            spring = normal_stiffness * ov.area * depth
-            potential = 0.5 * normal_stiffness * volume * depth
+            depth = spring / (normal_stiffness * ov.area)  # equivalent overlap (m): kn A depth = the spring's force
+            potential = normal_stiffness * law_w[2]
             stored_step = potential - stored[0]
             energy = potential
             f_i = block_fragment[i]
@@ -348,16 +373,15 @@ def make_block_contact_kernel(law: int):
             )
             # the spring as the potential's exact wrench (force and couple), the rest (dashpot along the
             # normal, tangential spring) at the overlap's centroid
-            f_e, tau_i, tau_j = overlap_wrench(ov, normal_stiffness * depth, x_i, x_j)
             rest = (load.normal_force - spring) * normal + load.tangential_force
             history_out[s] = load.tangential
             normal_spring[s] = wp.vec2(potential, depth)
-            wp.atomic_add(block_force, j, f_e + rest)
-            wp.atomic_add(block_force, i, -(f_e + rest))
-            wp.atomic_add(block_torque, j, tau_j + wp.cross(arm_j, rest))
-            wp.atomic_add(block_torque, i, tau_i - wp.cross(arm_i, rest))
+            wp.atomic_add(block_force, j, elastic + rest)
+            wp.atomic_add(block_force, i, -(elastic + rest))
+            wp.atomic_add(block_torque, j, tau_j + wp.cross(ov.depth_point - x_j, push) + wp.cross(arm_j, rest))
+            wp.atomic_add(block_torque, i, tau_i - wp.cross(ov.depth_point - x_i, push) - wp.cross(arm_i, rest))
             wp.atomic_add(stats, 0, 1.0)
-            wp.atomic_max(stats, 1, depth)
+            wp.atomic_max(stats, 1, law_w[3])
             if load.friction_work > 0.0:
                 wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
             work[s] = work[s] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))

@@ -50,15 +50,30 @@ depends on the pose, so that is not the energy the law stores (for a vertex on a
 it is twice the work put in).
 
 Overlap-volume law (``material.contact_law = "overlap_volume"``, :mod:`granwarp.kernels.overlap`):
-the normal spring is the potential ``W = kn V^2 / (2 A_ref)`` of the overlap volume ``V`` (m^3),
-``A_ref`` a fixed reference area of the pair (m^2, the smaller mean face area of the two blocks, the
-block's own for a wall), so the callers pass :func:`contact_law` the equivalent overlap
-``d = V / A_ref`` and the area ``A = |dV/dx|`` (the overlap's vector area): ``F_s = kn A d`` is then
-``W'(V) |dV/dx|``, and the normal is the unit vector of ``dV/dx``. The callers apply that spring as
-the exact wrench of the potential (:func:`granwarp.kernels.overlap.overlap_wrench`, a force and a
-couple), and the rest of the load (``normal_force - F_s`` along the normal: the dashpot;
-``tangential_force``) at the overlap's centroid. The normal spring holds ``W`` itself, a function of
-the pose: the callers book ``W`` plus the tangential spring's work (``tangential_work``).
+the normal spring is the potential of the pair's pose
+
+    W = kn V d / 2,   d = max(d_v, V / A_ref),
+
+``V`` (m^3) the overlap volume of the two tets (of the tet and the solid behind a wall), ``d_v``
+(m) the depth of the vertex that lies deepest inside the other body (``Overlap.depth``) and
+``A_ref`` a fixed reference area of the pair (m^2, the smaller mean face area of the two blocks,
+the block's own for a wall). On a face pressed flat by ``d`` (``V = A d``) it is the common plane's
+``kn A d^2 / 2``: the same stiffness ``kn A``; at a vertex (``V = A d / 3``) the force is
+``(2/3) kn A d``, at an edge ``(3/4) kn A d`` (the common plane's ``kn A d`` within a third), so
+the contact stiffness does not depend on which feature touches first. ``V / A_ref`` takes over
+where no vertex is inside (edge-edge overlaps) or a face larger than ``A_ref`` presses flat: every
+overlapping pair gets a force. ``W`` is a function of the pose, so the law conserves energy
+(Feng, Han and Owen 2012): the force and torque are its exact gradient, ``dW/dV dV/dx`` (the
+overlap's wrench, :func:`granwarp.kernels.overlap.overlap_wrench`) plus ``dW/dd_v dd_v/dx`` (a point
+force ``kn V / 2`` along ``Overlap.depth_normal`` at the deepest vertex), from
+:func:`overlap_spring`. Under the potential ``kn V^2 / (2 A_ref)`` alone (an earlier form, the
+fallback here) a vertex pressed by ``d`` pushes with ``~ d^5`` and a 4 cm sphere landing on a
+vertex stayed in contact 2.5 times Hertz's time even at ``kn = 30 E/h``. The callers pass
+:func:`contact_law` the normal spring force through an equivalent ``depth`` (``F_s / (kn A)``, ``A``
+= ``|dV/dx|``, the normal the unit vector of ``dV/dx``) and apply the spring as the exact wrench, the
+rest of the load (``normal_force - F_s`` along the normal: the dashpot; ``tangential_force``) at
+the overlap's centroid. The normal spring holds ``W`` itself: the callers book ``W`` plus the
+tangential spring's work (``tangential_work``).
 """
 
 import warp as wp
@@ -143,6 +158,18 @@ def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy
     if v_ref <= 0.0 or factor <= 0.0:
         return float(0.0)
     return wp.min(factor * spring / v_ref, 0.5 / (dt * inv_mass))
+
+
+@wp.func
+def overlap_spring(volume: float, vertex_depth: float, reference_area: float):
+    """The overlap-volume potential ``W = kn V d / 2``, ``d = max(d_v, V / A_ref)``, per unit
+    ``kn``: ``volume`` V (m^3), ``vertex_depth`` d_v (m), ``reference_area`` A_ref (m^2). Returns
+    ``wp.vec4(dW/dV, dW/dd_v, W, d) / kn`` in m, m^3, m^4 and m (``d`` unscaled): the force is
+    ``kn (dW/dV dV/dx + dW/dd_v dd_v/dx)``."""
+    fallback = volume / reference_area
+    if vertex_depth >= fallback:
+        return wp.vec4(0.5 * vertex_depth, 0.5 * volume, 0.5 * volume * vertex_depth, vertex_depth)
+    return wp.vec4(fallback, 0.0, 0.5 * volume * fallback, fallback)
 
 
 @wp.func

@@ -120,7 +120,16 @@ class Overlap:
     """Overlap of two bodies A and B, per unit stiffness (``W = V``): ``volume`` (m^3),
     ``centroid`` (world, m), unit ``normal`` from A to B (zero when ``area`` is 0), ``area`` = |dV/dx|
     (m^2), ``torque`` on B about ``centroid`` (m^3; on A: minus it), the central-axis ``point``
-    nearest to ``centroid`` (m) and the couple ``twist`` about ``normal`` (m^3)."""
+    nearest to ``centroid`` (m) and the couple ``twist`` about ``normal`` (m^3).
+
+    The deepest vertex: ``depth`` (m), how far the vertex of either body that lies deepest inside the
+    other is from the other's boundary (``min_j (H_j - N_j . v)`` over the other's face planes; the
+    wall's plane for a wall; 0 when no vertex is inside, as in an edge-edge overlap, or when
+    ``volume`` is 0), that vertex ``depth_point`` (world, m) and the unit ``depth_normal``: moving B
+    by ``delta`` (A fixed) changes ``depth`` by ``-depth_normal . delta``, and turning either body
+    about a point moves ``depth`` as a push along ``depth_normal`` at ``depth_point`` would (for a
+    vertex of B inside A: A's outward normal of the nearest face; for a vertex of A inside B: minus
+    B's; for a wall its normal)."""
 
     volume: float
     centroid: wp.vec3
@@ -129,6 +138,9 @@ class Overlap:
     torque: wp.vec3
     point: wp.vec3
     twist: float
+    depth: float
+    depth_point: wp.vec3
+    depth_normal: wp.vec3
 
 
 # --------------------------------------------------------------------------------------
@@ -301,7 +313,35 @@ def _empty(org: wp.vec3) -> Overlap:
     r.torque = wp.vec3(0.0)
     r.point = org
     r.twist = 0.0
+    r.depth = 0.0
+    r.depth_point = org
+    r.depth_normal = wp.vec3(0.0)
     return r
+
+
+@wp.func
+def _deepest_vertex(V: mat43, N: mat43, H: wp.vec4):
+    """The vertex of ``V`` deepest inside the tet of face planes (``N``, ``H``): its depth
+    ``min_j (H_j - N_j . v)`` (m; 0 when no vertex is inside), its index (-1 then) and the outward
+    normal ``N_j`` of the nearest face."""
+    best = float(0.0)
+    idx = int(-1)
+    nb = wp.vec3(0.0)
+    for i in range(4):
+        d = float(1.0e30)
+        nn = wp.vec3(0.0)
+        for j in range(4):
+            n = N[j]
+            if wp.dot(n, n) > 0.5:
+                dj = H[j] - wp.dot(n, V[i])
+                if dj < d:
+                    d = dj
+                    nn = n
+        if d > best and d < 1.0e29:
+            best = d
+            idx = i
+            nb = nn
+    return best, idx, nb
 
 
 @wp.func
@@ -436,7 +476,19 @@ def tet_tet_overlap(
         fnx[f] = fn[0]
         fny[f] = fn[1]
         fnz[f] = fn[2]
-    return _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 8, 4, False, L, org)
+    ov = _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 8, 4, False, L, org)
+    if ov.volume > 0.0:
+        db, ib, nb = _deepest_vertex(B, NA, HA)
+        da, ia, na = _deepest_vertex(A, NB, HB)
+        if db >= da and ib >= 0:
+            ov.depth = db
+            ov.depth_point = org + B[ib]
+            ov.depth_normal = nb
+        elif ia >= 0:
+            ov.depth = da
+            ov.depth_point = org + A[ia]
+            ov.depth_normal = -na
+    return ov
 
 
 @wp.func
@@ -521,7 +573,16 @@ def tet_halfspace_overlap(
         fnx[j + 1] = fn[0]
         fny[j + 1] = fn[1]
         fnz[j + 1] = fn[2]
-    return _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 5, 1, True, L, org)
+    ov = _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 5, 1, True, L, org)
+    if ov.volume > 0.0:
+        deep = int(0)
+        for i in range(4):
+            if wp.dot(nw, V[i]) < wp.dot(nw, V[deep]):
+                deep = i
+        ov.depth = wp.max(hw - wp.dot(nw, V[deep]), 0.0)
+        ov.depth_point = org + V[deep]
+        ov.depth_normal = nw
+    return ov
 
 
 @wp.func

@@ -12,11 +12,13 @@ the fragment's effective mass there and the elastic energy of all its contacts w
 spring's energy and last overlap in ``wall_normal_spring``).
 
 Under the overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel) the
-normal spring is the potential ``W = k V^2 / (2 A_ref)`` of the volume ``V`` of the tet behind the
-wall (:func:`granwarp.kernels.overlap.tet_halfspace_overlap`; ``k`` the wall's stiffness, ``A_ref``
-the block's mean face area), applied as its exact force and torque; the dashpot and the tangential
-spring act at the overlap's centroid, and a measuring point counts the contact by the section's
-centroid. ``wall_normal_spring`` holds ``(W, V / A_ref)`` and ``wall_contact_work`` ``W`` plus the
+normal spring is the potential ``W = k V d / 2``, ``d = max(d_v, V / A_ref)``, of the volume ``V``
+of the tet behind the wall and the depth ``d_v`` of its deepest vertex there
+(:func:`granwarp.kernels.overlap.tet_halfspace_overlap`; ``k`` the wall's stiffness, ``A_ref`` the
+block's mean face area; see :mod:`granwarp.kernels.contact_force`), applied as its exact force and
+torque; the dashpot and the tangential spring act at the overlap's centroid, and a measuring point
+counts the contact by the section's centroid. ``wall_normal_spring`` holds ``(W, F_s / (k A))``
+and ``wall_contact_work`` ``W`` plus the
 tangential spring's work: an opened pair loses only the latter.
 
 Far pairs cost almost nothing: ``block_wall_mask`` has bit ``k`` set while the block touches wall
@@ -41,7 +43,15 @@ spring of a moving wall (the plate) holds what the wall's work (``wall_work``, b
 
 import warp as wp
 
-from .contact_force import COMMON_PLANE, OVERLAP_VOLUME, contact_law, energy_dashpot, inverse_point_mass, rigid_velocity
+from .contact_force import (
+    COMMON_PLANE,
+    OVERLAP_VOLUME,
+    contact_law,
+    energy_dashpot,
+    inverse_point_mass,
+    overlap_spring,
+    rigid_velocity,
+)
 from .narrow_phase import tet_halfspace_contact
 from .overlap import overlap_wrench, tet_halfspace_overlap
 
@@ -239,8 +249,8 @@ def make_wall_contact_kernel(law: int):
             else:
                 q = block_orientation[i]
                 v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
-                # the overlap of the tet with the solid behind the wall: W = kn V^2 / (2 A_ref), A_ref the block's
-                # mean face area
+                # the overlap of the tet with the solid behind the wall: W = kn V d / 2, d = max(d_v, V / A_ref),
+                # d_v the deepest vertex's depth behind the wall, A_ref the block's mean face area
                 ov = tet_halfspace_overlap(v0, v1, v2, v3, p, n)
                 if ov.volume <= 0.0 or ov.area <= 0.0:
                     left += open_volume_pair(
@@ -248,7 +258,8 @@ def make_wall_contact_kernel(law: int):
                     )
                     continue
                 mask = mask | (1 << k)
-                depth = ov.volume / block_face_area[i]  # equivalent overlap (m): kn A depth = W'(V) |dV/dx|
+                law_w = overlap_spring(ov.volume, ov.depth, block_face_area[i])
+                push = (wall_stiffness[k] * law_w[1]) * ov.depth_normal  # on the tet at its deepest vertex (N)
                 point = ov.centroid
                 v = block_velocity[i]
                 w = block_angular_velocity[i]
@@ -257,8 +268,9 @@ def make_wall_contact_kernel(law: int):
                 v_rel = v + wp.cross(w, arm) - wall_velocity[k]
                 v_damp = wp.dot(rigid_velocity(f, point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
                 inv_m = inverse_point_mass(f, point, n, frag_mass, frag_center, frag_inv_inertia)
-                spring = wall_stiffness[k] * ov.area * depth
-                potential = 0.5 * wall_stiffness[k] * ov.volume * depth
+                spring = wall_stiffness[k] * law_w[0] * ov.area + wp.dot(push, n)  # both along the wall's normal
+                depth = spring / (wall_stiffness[k] * ov.area)  # equivalent overlap (m): kn A depth = the spring's normal force
+                potential = wall_stiffness[k] * law_w[2]
                 stored = wall_normal_spring_in[slot]
                 stored_step = potential - stored[0]
                 energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
@@ -277,9 +289,10 @@ def make_wall_contact_kernel(law: int):
                     dt,
                 )
                 # the spring as the potential's exact wrench, the rest (dashpot, tangential spring) at the centroid
-                f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[k] * depth, x, x)
+                f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[k] * law_w[0], x, x)
                 rest = (load.normal_force - spring) * n + load.tangential_force
-                force = f_e + rest
+                force = f_e + push + rest
+                tau = tau + wp.cross(ov.depth_point - x, push)
                 wall_tangential_out[slot] = load.tangential
                 wall_normal_spring_out[slot] = wp.vec2(potential, depth)
                 wp.atomic_add(block_force, i, force)

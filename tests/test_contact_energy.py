@@ -1,7 +1,8 @@
 """Energy of the overlap-volume normal contact law (``material.contact_law = "overlap_volume"``).
 
-The normal spring is the potential ``W = kn V^2 / (2 A_ref)`` of the overlap volume (see
-``granwarp.kernels.contact_force``), applied as its exact force and torque: an elastic impact gives
+The normal spring is the potential ``W = kn V d / 2``, ``d = max(d_v, V / A_ref)``, of the overlap
+volume and the deepest vertex's depth (see ``granwarp.kernels.contact_force``), applied as its exact
+force and torque: an elastic impact gives
 back the kinetic energy it took, and the books hold ``W`` itself. The common plane's ``kn A d`` is
 not a potential: the same elastic spheres gain kinetic energy on the floor (printed with ``-s``).
 Coarse meshes (4 cm spheres of 1.5 cm tets, 78 blocks), no gravity unless said.
@@ -119,7 +120,8 @@ def pair_model(A, B, law, device, spacing=0.03):
 def test_every_overlapping_pair_gets_its_force_and_torque(device):
     """Check that through the block-contact stage every overlapping pair (random, deep, vertex-vertex
     and edge-edge overlaps of 5 mm tets; nested and identical pairs have no gradient and are left out)
-    gets the force kn (V / A_ref) dV/dx and the exact torques of the overlap, equal and opposite."""
+    gets the gradient of W = kn V d / 2 (the overlap's wrench times dW/dV plus the deepest vertex's
+    push kn V / 2), equal and opposite."""
     rng = np.random.default_rng(3)
     parts = [random_pairs(rng, 40, 0.9), random_pairs(rng, 20, 0.2)]
     parts += [vertex_vertex_pairs(rng, 20, rng.uniform(0.01, 0.3, 20)), edge_edge_pairs(rng, 20, rng.uniform(0.01, 0.3, 20))]
@@ -140,34 +142,43 @@ def test_every_overlapping_pair_gets_its_force_and_torque(device):
     overlapping = ref["volume"] > 0
     assert overlapping.sum() > 0.8 * n
     a_ref = np.minimum(model.host["block_face_area"][:n], model.host["block_face_area"][n:])
-    k = model.contact_normal_stiffness * ref["volume"] / a_ref  # W'(V), Pa
-    scale = (k * ref["area"])[:, None]  # N
-    size = np.linalg.norm(A[:, 0] - A[:, 1], axis=1)[:, None]  # m
+    kn, vol, d_v = model.contact_normal_stiffness, ref["volume"], ref["depth"]
+    vertex = d_v >= vol / a_ref
+    k = kn * np.where(vertex, 0.5 * d_v, vol / a_ref)  # dW/dV, Pa
+    g = kn * np.where(vertex, 0.5 * vol, 0.0)  # dW/dd_v, N
+    push = g[:, None] * ref["depth_normal"]
+    c_a, c_b = verts[:n].mean(axis=1), verts[n:].mean(axis=1)
+    want_f = k[:, None] * ref["force_b"] + push
+    want_tb = k[:, None] * ref["torque_b"] + np.cross(ref["depth_point"] - c_b, push)
+    want_ta = k[:, None] * ref["torque_a"] - np.cross(ref["depth_point"] - c_a, push)
+    scale = np.linalg.norm(want_f, axis=1)  # N
+    size = np.linalg.norm(A[:, 0] - A[:, 1], axis=1)  # m
     assert np.all(np.linalg.norm(force[n:][overlapping], axis=1) > 0.0)
     assert np.all(force[n:][~overlapping] == 0.0)
     # the kernel's vertices and the reference's differ by the float32 rounding of the pose
     o = overlapping
-    scale, size = scale[o, 0], size[o, 0]
-    err_f = np.linalg.norm(force[n:][o] - k[o, None] * ref["force_b"][o], axis=1) / scale
-    err_tb = np.linalg.norm(torque[n:][o] - k[o, None] * ref["torque_b"][o], axis=1) / (scale * size)
-    err_ta = np.linalg.norm(torque[:n][o] - k[o, None] * ref["torque_a"][o], axis=1) / (scale * size)
-    print(f"\n{o.sum()} of {n} pairs overlap; errors: force {err_f.max():.1e} of kn V |S| / A_ref, torques {err_tb.max():.1e} {err_ta.max():.1e} of it times the edge")
+    scale, size = scale[o], size[o]
+    err_f = np.linalg.norm(force[n:][o] - want_f[o], axis=1) / scale
+    err_tb = np.linalg.norm(torque[n:][o] - want_tb[o], axis=1) / (scale * size)
+    err_ta = np.linalg.norm(torque[:n][o] - want_ta[o], axis=1) / (scale * size)
+    print(f"\n{o.sum()} of {n} pairs overlap, {np.count_nonzero(vertex[o])} by a vertex; errors: force {err_f.max():.1e}, torques {err_tb.max():.1e} {err_ta.max():.1e} of |F| times the edge")
     np.testing.assert_array_equal(force[:n], -force[n:])
     assert err_f.max() < 1e-3 and err_tb.max() < 1e-3 and err_ta.max() < 1e-3
 
 
 def pair_potential(model, state, contacts):
-    """Sum of kn V^2 / (2 A_ref) (J) over the candidate pairs of ``contacts``, from the host
-    overlap of their current pose (independent of the books)."""
+    """Sum of W = kn V max(d_v, V / A_ref) / 2 (J) over the candidate pairs of ``contacts``, from the
+    host overlap of their current pose (independent of the books)."""
     total = contacts.broad.candidate_start.numpy()[-1]
     i = contacts.broad.candidate_owner.numpy()[:total]
     j = contacts.broad.candidate_block.numpy()[:total]
     x = model.host["block_rest_position"] + state.block_displacement.numpy()
     R = quat_to_matrix(state.block_orientation.numpy().astype(np.float64))
     verts = x[:, None, :] + np.einsum("nij,nkj->nki", R, model.host["block_rest_vertices"])
-    volume = tet_overlap(verts[i], verts[j], device=model.device)["volume"]
+    ov = tet_overlap(verts[i], verts[j], device=model.device)
     a_ref = np.minimum(model.host["block_face_area"][i], model.host["block_face_area"][j])
-    return float(np.sum(0.5 * model.contact_normal_stiffness * volume**2 / a_ref))
+    d = np.maximum(ov["depth"], ov["volume"] / a_ref)
+    return float(np.sum(0.5 * model.contact_normal_stiffness * ov["volume"] * d))
 
 
 def two_spheres(device, law="overlap_volume", **material):
@@ -192,20 +203,24 @@ def test_elastic_sphere_collision_conserves_energy(device):
     touched = held = 0
     worst = 0.0
     for _ in range(1000):
-        sim.advance(100)
+        sim.advance(50)
         active = sim.contacts.read_stats()[0]
         d = diagnostics(model, sim.state, sim.contacts)
         balance = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)["energy_balance_error"]
         worst = max(worst, abs(balance))
         if active:
             touched += 1
-            if touched == 15:  # deep in the contact: the books against the overlaps of this pose
-                sim.solver.step(sim.state, sim.state, sim.control, sim.contacts, 1.0e-15)
-                d = diagnostics(model, sim.state, sim.contacts)
-                # without friction the tangential spring of each step is cut to zero: it books as
-                # negative work the little (kt (vt dt)^2 / 2) it hands to friction, nothing else
-                held = d["energy_contact_elastic"] + d["energy_contact_nonconservative"] + d["energy_friction"]
-                np.testing.assert_allclose(held, pair_potential(model, sim.state, sim.contacts), rtol=1e-4)
+            # the books against the overlaps of this pose (a vanishing step brings them to it)
+            sim.solver.step(sim.state, sim.state, sim.control, sim.contacts, 1.0e-15)
+            d = diagnostics(model, sim.state, sim.contacts)
+            # without friction the tangential spring of each step is cut to zero: it books as
+            # negative work the little (kt (vt dt)^2 / 2) it hands to friction, nothing else
+            now = d["energy_contact_elastic"] + d["energy_contact_nonconservative"] + d["energy_friction"]
+            if now > 0.1 * before:
+                # deep in the contact; the kernel's vertices carry the float32 rounding of their world
+                # position (0.02 m: 1.2e-9 m) against overlaps of ~1e-5 m: ~1e-4 of W (1.1e-4 measured)
+                np.testing.assert_allclose(now, pair_potential(model, sim.state, sim.contacts), rtol=3e-4)
+            held = max(held, now)
         elif touched:
             break
     else:
@@ -213,7 +228,7 @@ def test_elastic_sphere_collision_conserves_energy(device):
     after = grain_kinetic(model, sim.state).sum()
     print(f"\ncontact held {held / before:.3f} of the kinetic energy; after / before {after / before:.6f}; worst balance {worst:.1e}; "
           f"friction {d['energy_friction'] / before:.1e}, non-conservative {d['energy_contact_nonconservative'] / before:.1e} of it")
-    assert held > 0.05 * before
+    assert held > 0.2 * before  # the peak of the contact was sampled
     # symplectic Euler's velocities lag the positions by half a step: the books are off by O(dt)
     # while the contact works (6.8e-4 measured), and close again when it has opened
     assert worst < 2e-3
