@@ -242,7 +242,7 @@ class ModelBuilder:
             )
 
         h_block = float(np.mean(length)) if len(length) else float(np.cbrt(np.mean(volume)))
-        kn = mat.contact_stiffness if mat.contact_stiffness is not None else 0.1 * mat.young / h_block
+        kn = mat.contact_stiffness if mat.contact_stiffness is not None else default_contact_stiffness(mat, h_block)
         ks_ratio = mat.shear_stiffness_ratio if mat.shear_stiffness_ratio is not None else 1.0 / (2.0 * (1.0 + mat.poisson))
 
         if len(self.walls) > MAX_WALLS:
@@ -352,6 +352,17 @@ class ModelBuilder:
         }
         model.dt_critical = critical_time_step(model, self.spectrum_grains)
         return model
+
+
+def default_contact_stiffness(mat: Material, mean_beam_length: float) -> float:
+    """``kn`` (Pa/m) when ``material.contact_stiffness`` is unset. Under the overlap-volume law it is
+    tied to the lattice: ``beam_young / h`` (``h`` the mean beam length, m), so that a face pressed
+    flat on a neighbour (or a wall) is as stiff in compression as the beam across a shared face of
+    that area (``E A / L``): a closed crack carries load like the bond it replaced. Under the common
+    plane it stays ``0.1 young / h``, the value its calibration was made with."""
+    if mat.contact_law == "overlap_volume":
+        return mat.beam_modulus / mean_beam_length
+    return 0.1 * mat.young / mean_beam_length
 
 
 def block_face_areas(verts):

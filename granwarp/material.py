@@ -35,7 +35,9 @@ class Material:
     restitution: float = setting(0.5, ck.restitution, "", "coefficient of restitution of the contacts, in (0, 1]")
     contact_stiffness: float | None = setting(
         None, ck.optional(ck.positive), "Pa/m",
-        "normal contact stiffness kn per unit contact area; unset: 0.1 young / h with h the mean beam length",
+        "normal contact stiffness kn per unit contact area; unset: beam_young / h under the overlap-volume law "
+        "(a face pressed flat is as stiff as the bond across it), 0.1 young / h under the common plane; "
+        "h the mean beam length",
     )
     shear_stiffness_ratio: float | None = setting(
         None, ck.optional(ck.non_negative), "", "tangential over normal contact stiffness ks/kn; unset: 1 / (2 (1 + poisson))"

@@ -87,8 +87,8 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
     """One unbreakable sphere (``diameter``, ``mesh_size`` m, random orientation from ``seed``)
     arriving at the floor ``z = 0`` with ``velocity`` (m/s, z < 0), no gravity; the contacts have
     ``restitution`` and the floor Coulomb ``friction``; ``floor_stiffness`` Pa/m (None: the
-    material's ``contact_stiffness``, itself None: ``0.1 young / h``); ``contact_law`` the
-    material's normal contact law; ``dt_safety`` the step as a fraction of the critical one (None:
+    material's ``contact_stiffness``, itself None: :func:`granwarp.builder.default_contact_stiffness`);
+    ``contact_law`` the material's normal contact law; ``dt_safety`` the step as a fraction of the critical one (None:
     the configuration's default). Runs until the floor force has been zero for ``after`` contact
     durations after the contact (the internal vibration is then sampled over several periods)."""
     velocity = np.asarray(velocity, dtype=np.float64)

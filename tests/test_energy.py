@@ -149,3 +149,24 @@ def test_breakable_crush_closes_its_energy_budget(breakable_crush):
         np.testing.assert_allclose(h[key][-1], s[key], rtol=1e-12, err_msg=key)
     entered = s["work_walls"] + s["work_gravity"] + s["work_damping_reference"]
     np.testing.assert_allclose(sum(s[k] for k in BUDGET_TERMS), entered, rtol=0.02)
+
+
+@pytest.mark.parametrize("speed, duration", [(20.0, 1.5e-4), (1.98, 5.0e-4)])
+@pytest.mark.parametrize("device", DEVICES)
+def test_impacts_on_concrete_floor_with_fracture_close_their_budget(device, speed, duration, tmp_path):
+    """Check that a 4 cm sphere of breakable concrete (1.5 cm tets) hitting the concrete floor at
+    20 m/s and at the 1.98 m/s of a 20 cm drop, under the overlap-volume law and its lattice-tied
+    stiffness, closes its energy budget within 1% at every history row, beams breaking in both."""
+    raw = {
+        "simulation": {"device": device, "duration": duration, "output_interval": 1.0e-5, "seed": 1, "dt_safety": 0.6},
+        "material": {"contact_law": "overlap_volume", "restitution": 0.5, "friction": 0.5},
+        "grains": {"diameter": 0.04, "mesh_size": 0.015, "centers": [[0.0, 0.0, 0.02005]], "velocity": [0.0, 0.0, -speed]},
+        "walls": [{"name": "floor", "point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0], "friction": 0.5}],
+        "output": {"frames": 0},
+    }
+    result = gw.Simulation(gw.config.validate(raw), out_dir=tmp_path / "out").run()
+    s, h = result.summary, gw.read_history(tmp_path / "out" / "history.csv")
+    print(f"\n{speed} m/s: {s['broken_beams']} beams broken, balance {h['energy_balance_error'].min():.1e} .. "
+          f"{h['energy_balance_error'].max():.1e}, contact non-conservative {s['energy_contact_nonconservative']:.3g} J")
+    assert np.all(np.abs(h["energy_balance_error"]) < 0.01)
+    assert s["broken_beams"] > 0
