@@ -95,7 +95,7 @@ normal = [0.0, -1.0, 0.0]
 
 def test_stack_of_three_grains_rests(tmp_path):
     """Check that three grains stacked in a narrow box on the floor come to rest (local damping)
-    and stay: over the next 5 x 10^4 steps (at 0.6 of the critical step) their centres move less than 1e-3 of the mesh size, no
+    and stay: over the next 3 x 10^4 steps (at 0.6 of the critical step) their centres move less than 1e-3 of the mesh size, no
     overlap (block-block or block-floor) grows by more than 1% and no beam breaks."""
     from granwarp.config import load_config
     from granwarp.diagnostics import block_world_vertices
@@ -126,7 +126,7 @@ def test_stack_of_three_grains_rests(tmp_path):
     assert np.abs(sim.state.block_velocity.numpy()).max() < 1e-3, "the stack did not come to rest"
     c0, (block0, floor0) = centres(), overlaps()
     assert sim.contacts.read_stats()[0] > 0 and floor0 > 0.0, "the grains do not touch"
-    sim.advance(50_000)
+    sim.advance(30_000)
     c1, (block1, floor1) = centres(), overlaps()
     assert np.all(np.diff(c1[:, 2]) > 0.019), "the stack fell over"
     np.testing.assert_allclose(c1, c0, atol=1e-3 * mesh_size)

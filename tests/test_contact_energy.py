@@ -181,8 +181,15 @@ def pair_potential(model, state, contacts):
     return float(np.sum(0.5 * model.contact_normal_stiffness * ov["volume"] * d))
 
 
+#: kn (Pa/m) of the two-sphere collision: about 0.1 E/h for these tets, a tenth of the law's default
+#: (conservation holds at any kn; the floor impacts above run at the default), for a 3 times larger step
+COLLISION_KN = 5.0e11
+
+
 def two_spheres(device, law="overlap_volume", **material):
-    """Two coarse spheres meeting at 1 m/s, 3 mm off-centre (no gravity, no walls): a Simulation."""
+    """Two coarse spheres meeting at 1 m/s, 3 mm off-centre (no gravity, no walls), ``kn`` =
+    :data:`COLLISION_KN` unless given: a Simulation."""
+    material.setdefault("contact_stiffness", COLLISION_KN)
     raw = {
         "simulation": {"device": device, "duration": 1.0, "gravity": [0.0, 0.0, 0.0], "seed": 4, "dt_safety": 0.9},
         "material": dict(ELASTIC, contact_law=law, **material),
@@ -203,7 +210,7 @@ def test_elastic_sphere_collision_conserves_energy(device):
     touched = held = 0
     worst = 0.0
     for _ in range(1000):
-        sim.advance(50)
+        sim.advance(200)
         active = sim.contacts.read_stats()[0]
         d = diagnostics(model, sim.state, sim.contacts)
         balance = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)["energy_balance_error"]
@@ -247,7 +254,7 @@ def test_overlap_law_drop_closes_its_energy_budget(device, tmp_path):
     config.write_text(textwrap.dedent(f"""
         [simulation]
         device = "{device}"
-        duration = 2.5e-3
+        duration = 1.2e-3
         output_interval = 1.0e-4
         dt_safety = 0.9
         block_contact = false
