@@ -69,7 +69,7 @@ STACK = """
 duration = 1.0
 damping = 0.7
 seed = 4
-dt_safety = 0.6  # half the steps of the default 0.3, still below the stable step (1.0); the same physical times
+dt_safety = 0.9  # a third of the steps of the default 0.3, still below the stable step (1.0)
 [grains]
 diameter = 0.02
 mesh_size = 0.008
@@ -95,7 +95,7 @@ normal = [0.0, -1.0, 0.0]
 
 def test_stack_of_three_grains_rests(tmp_path):
     """Check that three grains stacked in a narrow box on the floor come to rest (local damping)
-    and stay: over the next 3 x 10^4 steps (at 0.6 of the critical step) their centres move less than 1e-3 of the mesh size, no
+    and stay: over the next 2 x 10^4 steps (at 0.9 of the critical step) their centres move less than 1e-3 of the mesh size, no
     overlap (block-block or block-floor) grows by more than 1% and no beam breaks."""
     from granwarp.config import load_config
     from granwarp.diagnostics import block_world_vertices
@@ -122,11 +122,11 @@ def test_stack_of_three_grains_rests(tmp_path):
         verts = block_world_vertices(sim.model, sim.state.block_displacement.numpy(), sim.state.block_orientation.numpy())
         return sim.contacts.read_stats()[1], -verts[:, :, 2].min()
 
-    sim.advance(100_000)  # settling: the top grain sinks about 0.1 mm into the compliant contacts
+    sim.advance(67_000)  # settling (the physical time of 2 x 10^5 steps at 0.3): the top grain sinks about 0.1 mm into the compliant contacts
     assert np.abs(sim.state.block_velocity.numpy()).max() < 1e-3, "the stack did not come to rest"
     c0, (block0, floor0) = centres(), overlaps()
     assert sim.contacts.read_stats()[0] > 0 and floor0 > 0.0, "the grains do not touch"
-    sim.advance(30_000)
+    sim.advance(20_000)
     c1, (block1, floor1) = centres(), overlaps()
     assert np.all(np.diff(c1[:, 2]) > 0.019), "the stack fell over"
     np.testing.assert_allclose(c1, c0, atol=1e-3 * mesh_size)
