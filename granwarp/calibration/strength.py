@@ -25,6 +25,7 @@ import warp as wp
 from .. import config as config_mod
 from ..diagnostics import diagnostics, energy_budget
 from ..errors import GranwarpError
+from ..fragments import fragment_labels
 from ..scene import build_grains
 from ..simulation import Simulation
 from ..warp_config import quiet_warp
@@ -49,8 +50,9 @@ class CrushResult:
     """One crushing run: ``peak_force`` (N) on the plate, ``peak_displacement`` (m of plate travel
     at the peak), ``strength`` (Pa, Hiramatsu-Oka of the peak), the sampled ``displacement`` and
     ``force`` curves (m, N), ``broken_fraction`` at the end, ``steps``, ``dt`` (s), ``wall_seconds``
-    and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak, or
-    "travel": the plate reached ``max_travel``). ``energy`` holds per-sample energies (J) of the
+    and why it ``stopped`` ("drop": the load fell below ``stop_fraction`` of its peak; "split": that,
+    and the largest fragment below ``split_fraction`` of the grain; or "travel": the plate reached
+    ``max_travel``). ``energy`` holds per-sample energies (J) of the
     budget (:func:`granwarp.diagnostics.energy_budget`): ``plate_work`` (both platens' work, booked on
     the device), ``kinetic`` (inertial), ``beam_elastic``, ``contact_elastic``, ``broken``,
     ``friction``, ``damping`` (local), ``beam_damping``, ``dashpot``, ``contact_nonconservative``,
@@ -79,6 +81,7 @@ CRUSH_DEFAULTS = {
     "mass_scaling": 1.0,
     "plate_friction": 0.5,
     "stop_fraction": 0.5,
+    "split_fraction": None,  # None: stop at the first drop; else also wait until the grain has split
     "max_travel_fraction": 0.1,  # of the diameter
     "samples_per_mm": 4000.0,  # load samples per mm of plate travel
 }
@@ -157,7 +160,10 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     (Cundall alpha: it acts on each block's net force, which quasi-static equilibrium keeps near
     zero, so it damps the vibrations without loading the grain), ``mass_scaling``,
     ``plate_friction``, ``stop_fraction`` (stop once the load is below this fraction of its peak,
-    after at least one beam broke), ``max_travel_fraction`` (of the diameter), ``samples_per_mm``.
+    after at least one beam broke), ``split_fraction`` (None, or stop only once, besides, the largest
+    fragment holds less than this fraction of the grain's mass: the grain has split, so that a load
+    drop from local crushing under a contact does not end the test), ``max_travel_fraction`` (of the
+    diameter), ``samples_per_mm``.
     """
     cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
     sim = Simulation(cfg, device=device)
@@ -174,6 +180,10 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     max_travel = rig["max_travel_fraction"] * diameter
     disp, force, floor, energy_rows = [], [], [], []
     peak, stopped = 0.0, "travel"
+    split = rig["split_fraction"]
+    beam_blocks = model.host["beam_blocks"]
+    block_mass = model.host["block_mass"]
+    broken_seen, largest = -1, 1.0
     t0 = time.perf_counter()
     last_print = t0
     while True:
@@ -189,8 +199,16 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
         energy_rows.append([d[k] for k in _ENERGY_KEYS] + [b["work_gravity"], b["energy_balance_error"]])
         peak = max(peak, f)
         if d["broken_beams"] > 0 and f < rig["stop_fraction"] * peak:
-            stopped = "drop"
-            break
+            if split is None:
+                stopped = "drop"
+                break
+            if d["broken_beams"] != broken_seen:
+                broken_seen = d["broken_beams"]
+                labels = fragment_labels(model.block_count, beam_blocks, sim.state.beam_intact.numpy())
+                largest = float(np.bincount(labels, weights=block_mass).max() / block_mass.sum())
+            if largest < split:
+                stopped = "split"
+                break
         if travel >= max_travel:
             break
         if log is not None and time.perf_counter() - last_print > 10.0:
