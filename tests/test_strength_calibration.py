@@ -32,6 +32,20 @@ def test_crushing_is_quasi_static_and_stops_after_the_peak(device):
     np.testing.assert_allclose(r.strength, hiramatsu_oka_strength(r.peak_force, 0.04), rtol=1e-12)
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_split_rule_runs_past_the_first_drop_until_the_grain_splits(device):
+    """Check that with ``split_fraction`` the crushing goes on past a load drop until the largest
+    fragment holds less than that share of the grain, with a peak at least the first drop's."""
+    first = crush_sphere(CONCRETE, 0.04, 0.015, seed=0, plate_speed=0.5, device=device)
+    split = crush_sphere(CONCRETE, 0.04, 0.015, seed=0, plate_speed=0.5, device=device, split_fraction=0.75)
+    assert first.stopped == "drop" and split.stopped == "split"
+    assert split.steps >= first.steps and split.broken_fraction >= first.broken_fraction
+    # the same run up to the first drop: the same samples there
+    n = len(first.force)
+    np.testing.assert_array_equal(split.force[:n], first.force)
+    assert split.peak_force >= first.peak_force
+
+
 def test_hiramatsu_oka_inverse():
     """Check that the Hiramatsu-Oka force and strength invert each other (4 cm, 3 MPa -> 5.39 kN)."""
     np.testing.assert_allclose(hiramatsu_oka_force(3.0e6, 0.04), 3.0e6 * np.pi * 0.04**2 / 2.8)
