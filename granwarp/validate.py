@@ -83,13 +83,14 @@ def grain_motion(model, state):
     return X, V, np.linalg.solve(inertia, L), inertia
 
 
-def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None, contact_law="common_plane", contact_stiffness=None) -> ImpactResult:
+def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None, contact_law="common_plane", contact_stiffness=None, material=None) -> ImpactResult:
     """One unbreakable sphere (``diameter``, ``mesh_size`` m, random orientation from ``seed``)
     arriving at the floor ``z = 0`` with ``velocity`` (m/s, z < 0), no gravity; the contacts have
     ``restitution`` and the floor Coulomb ``friction``; ``floor_stiffness`` Pa/m (None: the
     material's ``contact_stiffness``, itself None: :func:`granwarp.builder.default_contact_stiffness`);
     ``contact_law`` the material's normal contact law; ``dt_safety`` the step as a fraction of the critical one (None:
-    the configuration's default). Runs until the floor force has been zero for ``after`` contact
+    the configuration's default); ``material`` further ``[material]`` keys (e.g. calibrated
+    ``beam_young``, ``beam_poisson``). Runs until the floor force has been zero for ``after`` contact
     durations after the contact (the internal vibration is then sampled over several periods)."""
     velocity = np.asarray(velocity, dtype=np.float64)
     if not velocity[2] < 0.0:
@@ -104,6 +105,7 @@ def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), resti
         raw["simulation"]["dt_safety"] = float(dt_safety)
     if contact_stiffness is not None:
         raw["material"]["contact_stiffness"] = float(contact_stiffness)
+    raw["material"].update(material or {})
     cfg = config_mod.validate(raw)
     lo = float(build_grains(cfg)[0][:, 2].min())
     gap = 1.0e-3 * mesh_size
