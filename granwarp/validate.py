@@ -83,6 +83,17 @@ def grain_motion(model, state):
     return X, V, np.linalg.solve(inertia, L), inertia
 
 
+def hertz_contact_time(diameter: float, young: float, poisson: float, density: float, velocity: float) -> float:
+    """Hertz contact time (s) of a sphere (``diameter`` m, ``density`` kg/m^3) arriving at
+    ``velocity`` (m/s) on a floor of its own material (``young`` Pa, ``poisson``): two equal bodies,
+    ``E_eff = E / (2 (1 - nu^2))``, ``R_eff = R``, ``m_eff = m``,
+    ``t_H = 2.87 (m^2 / (R E_eff^2 v))^(1/5)``."""
+    radius = 0.5 * diameter
+    mass = density * 4.0 / 3.0 * np.pi * radius**3
+    e_eff = young / (2.0 * (1.0 - poisson**2))
+    return float(2.87 * (mass**2 / (radius * e_eff**2 * velocity)) ** 0.2)
+
+
 def floor_impact(diameter=0.04, mesh_size=0.01, velocity=(0.0, 0.0, -1.0), restitution=0.5, friction=0.0, young=30.0e9, floor_stiffness=None, seed=0, device="cpu", after=2.0, dt_safety=None, contact_law="common_plane", contact_stiffness=None, material=None) -> ImpactResult:
     """One unbreakable sphere (``diameter``, ``mesh_size`` m, random orientation from ``seed``)
     arriving at the floor ``z = 0`` with ``velocity`` (m/s, z < 0), no gravity; the contacts have

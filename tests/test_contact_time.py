@@ -13,18 +13,10 @@ import numpy as np
 import pytest
 from helpers import DEVICES
 
-from granwarp.validate import floor_impact
+from granwarp.validate import floor_impact, hertz_contact_time
 
 DIAMETER, YOUNG, POISSON, DENSITY = 0.04, 30.0e9, 0.2, 2400.0
 CALIBRATED = {"beam_young": YOUNG / 0.5177708565718023, "beam_poisson": 0.14390146171134802}
-
-
-def hertz_time(velocity=1.0):
-    """Hertz contact time (s) of the sphere on a floor of its own material."""
-    radius = 0.5 * DIAMETER
-    mass = DENSITY * 4.0 / 3.0 * np.pi * radius**3
-    e_eff = YOUNG / (2.0 * (1.0 - POISSON**2))
-    return 2.87 * (mass**2 / (radius * e_eff**2 * velocity)) ** 0.2
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -33,7 +25,7 @@ def test_sphere_on_concrete_floor_stays_within_twice_hertz(device):
     edges and a nearly flat face first) stays on the floor between half and twice Hertz's contact
     time under the overlap-volume law at its default, lattice-tied stiffness. The step is 0.6 of the
     critical one (the same ratios to two decimals as at the default 0.3)."""
-    t_h = hertz_time()
+    t_h = hertz_contact_time(DIAMETER, YOUNG, POISSON, DENSITY, 1.0)
     ratios = []
     for seed in range(6):
         r = floor_impact(diameter=DIAMETER, mesh_size=0.01, restitution=1.0, friction=0.0, young=YOUNG, seed=seed, device=device,

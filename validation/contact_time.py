@@ -30,13 +30,6 @@ CASES = (  # (label, law, mesh m, kn / (E / h) or None for the default, seeds)
 )
 
 
-def hertz_time(velocity=1.0):
-    radius = 0.5 * DIAMETER
-    mass = DENSITY * 4.0 / 3.0 * np.pi * radius**3
-    e_eff = YOUNG / (2.0 * (1.0 - POISSON**2))
-    return 2.87 * (mass**2 / (radius * e_eff**2 * velocity)) ** 0.2
-
-
 def mean_beam_length(mesh):
     from granwarp import config as config_mod
     from granwarp.scene import build_scene
@@ -49,9 +42,9 @@ def mean_beam_length(mesh):
 
 def main():
     setup()
-    from granwarp.validate import floor_impact
+    from granwarp.validate import floor_impact, hertz_contact_time
 
-    t_h = hertz_time()
+    t_h = hertz_contact_time(DIAMETER, YOUNG, POISSON, DENSITY, 1.0)
     rows = []
     for label, law, mesh, ratio, seeds in CASES:
         kn = None if ratio is None else ratio * YOUNG / mean_beam_length(mesh)
