@@ -69,10 +69,10 @@ force ``kn V / 2`` along ``Overlap.depth_normal`` at the deepest vertex), from
 :func:`overlap_spring`. Under the potential ``kn V^2 / (2 A_ref)`` alone (an earlier form, the
 fallback here) a vertex pressed by ``d`` pushes with ``~ d^5`` and a 4 cm sphere landing on a
 vertex stayed in contact 2.5 times Hertz's time even at ``kn = 30 E/h``. The callers pass
-:func:`contact_law` the normal spring force through an equivalent ``depth`` (``F_s / (kn A)``, ``A``
-= ``|dV/dx|``, the normal the unit vector of ``dV/dx``) and apply the spring as the exact wrench, the
-rest of the load (``normal_force - F_s`` along the normal: the dashpot; ``tangential_force``) at
-the overlap's centroid. The normal spring holds ``W`` itself: the callers book ``W`` plus the
+:func:`contact_law` the spring's force ``F_s = |F|`` through an equivalent ``depth`` (``F_s / (kn A)``,
+``A`` = ``|dV/dx|``) and the direction of ``F`` as the contact normal (a wall's normal there), apply
+the spring as the exact wrench, and the rest of the load (``normal_force - F_s`` along the normal: the
+dashpot; ``tangential_force``) at the overlap's centroid. The normal spring holds ``W`` itself: the callers book ``W`` plus the
 tangential spring's work (``tangential_work``).
 """
 

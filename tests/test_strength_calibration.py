@@ -10,6 +10,7 @@ from granwarp.calibration.strength import (
     hiramatsu_oka_force,
     hiramatsu_oka_strength,
 )
+from granwarp.errors import GranwarpError
 
 CONCRETE = {"young": 30.0e9, "poisson": 0.2, "tensile_strength": 3.0e6, "shear_strength": 9.0e6}
 
@@ -44,6 +45,12 @@ def test_split_rule_runs_past_the_first_drop_until_the_grain_splits(device):
     n = len(first.force)
     np.testing.assert_array_equal(split.force[:n], first.force)
     assert split.peak_force >= first.peak_force
+
+
+def test_split_fraction_outside_0_1_is_refused():
+    """Refuse a split_fraction that is not a share of the grain's mass, naming the field."""
+    with pytest.raises(GranwarpError, match="split_fraction"):
+        crush_sphere(CONCRETE, 0.04, 0.015, split_fraction=1.5)
 
 
 def test_hiramatsu_oka_inverse():

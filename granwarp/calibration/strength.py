@@ -165,6 +165,9 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     drop from local crushing under a contact does not end the test), ``max_travel_fraction`` (of the
     diameter), ``samples_per_mm``.
     """
+    split = rig.get("split_fraction")
+    if split is not None and not 0.0 < split < 1.0:
+        raise GranwarpError(f"split_fraction must lie in (0, 1), a share of the grain's mass (got {split}); None stops at the first drop")
     cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
     sim = Simulation(cfg, device=device)
     model = sim.model
@@ -180,7 +183,6 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     max_travel = rig["max_travel_fraction"] * diameter
     disp, force, floor, energy_rows = [], [], [], []
     peak, stopped = 0.0, "travel"
-    split = rig["split_fraction"]
     beam_blocks = model.host["beam_blocks"]
     block_mass = model.host["block_mass"]
     broken_seen, largest = -1, 1.0
