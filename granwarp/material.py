@@ -45,7 +45,7 @@ class Material:
     contact_law: str = setting(
         "common_plane", ck.choice(*CONTACT_LAWS), "",
         "normal contact law: common_plane (kn A d on the common plane) or overlap_volume "
-        "(the potential kn V d / 2 of the overlap volume V and the deepest vertex's depth d: conserves energy)",
+        "(the potential kn V d / 2 of the overlap volume V and the depth d of the vertices inside: conserves energy)",
     )
     beam_damping: float = setting(0.05, ck.below_one, "", "damping ratio of each beam's axial mode (stiffness-proportional)")
     shear_coefficient: float = setting(0.9, ck.positive, "", "Timoshenko shear coefficient kappa of the circular beam section")

@@ -20,13 +20,13 @@ get offset 0.
 Overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel: the law is a
 compile-time constant): pass 2 takes the overlap volume ``V`` of the two tets and its gradient
 (:func:`granwarp.kernels.overlap.tet_tet_overlap`) instead of the common plane, the spring is the
-potential ``W = kn V d / 2``, ``d = max(d_v, V / A_ref)`` (``d_v`` the deepest vertex's depth,
+potential ``W = kn V d / 2``, ``d = smax(d_v, V / A_ref)`` (``d_v`` the vertex depth,
 ``A_ref`` the smaller of the two blocks' mean face areas, ``Model.block_face_area``; see
 :mod:`granwarp.kernels.contact_force`) applied as its exact force and torques
-(:func:`granwarp.kernels.overlap.overlap_wrench` and the deepest vertex's push), and the dashpot and
+(:func:`granwarp.kernels.overlap.overlap_wrench` and the vertices' pushes), and the dashpot and
 the tangential spring act along the overlap's normal at its centroid. ``offset`` holds ``V0``
 (m^3), the overlap volume of the first evaluation, on the same rule; such a pair pushes on
-``V - V0`` with ``d = (V - V0) / A_ref``. The slot's ``normal_spring`` holds ``(W, F_s / (kn A))``
+``V - V0`` with ``d = smax(0, (V - V0) / A_ref)`` and no vertex push. The slot's ``normal_spring`` holds ``(W, F_s / (kn A))``
 (the spring's force as an equivalent overlap; the contact normal is that force's direction) and its ``work``
 ``W`` plus the tangential spring's work: an opened pair hands only the latter to
 ``block_energy_contact_loss`` (``W`` went back into the motion).
@@ -51,7 +51,7 @@ from .contact_force import (
     rigid_velocity,
 )
 from .narrow_phase import tet_tet_common_plane
-from .overlap import overlap_wrench, tet_tet_overlap
+from .overlap import depth_wrench, overlap_wrench, tet_tet_overlap
 from .wall_contact import block_vertices
 
 wp.set_module_options({"enable_backward": False})
@@ -314,17 +314,19 @@ def make_block_contact_kernel(law: int):
                 work[s] = wp.float64(0.0)
                 return
             a_ref = wp.min(block_face_area[i], block_face_area[j])
-            # W = kn V d / 2, d = max(d_v, V / A_ref) (d_v: the deepest vertex; not for a pair that started
-            # overlapping, whose V counts from its first overlap)
+            # W = kn V d / 2, d = smax(d_v, V / A_ref) (d_v: the vertex depth; not for a pair that started
+            # overlapping, whose V counts from its first overlap: d_v = 0 and no vertex push)
             vertex_depth = ov.depth
             if base > 0.0:
                 vertex_depth = 0.0
             law_w = overlap_spring(volume, vertex_depth, a_ref)
-            # the spring: the overlap's wrench times dW/dV plus the deepest vertex's push dW/dd_v along its
-            # face normal; the contact normal is the direction of their sum (the dashpot acts along it, the
-            # tangential spring across it)
+            g = normal_stiffness * law_w[1]
+            if base > 0.0:
+                g = 0.0
+            # the spring: the overlap's wrench times dW/dV plus the vertices' pushes dW/dd_v; the contact
+            # normal is the direction of their sum (the dashpot acts along it, the tangential spring across it)
             f_e, tau_i, tau_j = overlap_wrench(ov, normal_stiffness * law_w[0], x_i, x_j)
-            push = (normal_stiffness * law_w[1]) * ov.depth_normal  # on j at the deepest vertex (N)
+            push, push_tau_i, push_tau_j = depth_wrench(ov, g, x_i, x_j)
             elastic = f_e + push
             spring = wp.length(elastic)
             normal = ov.normal
@@ -378,8 +380,8 @@ def make_block_contact_kernel(law: int):
             normal_spring[s] = wp.vec2(potential, depth)
             wp.atomic_add(block_force, j, elastic + rest)
             wp.atomic_add(block_force, i, -(elastic + rest))
-            wp.atomic_add(block_torque, j, tau_j + wp.cross(ov.depth_point - x_j, push) + wp.cross(arm_j, rest))
-            wp.atomic_add(block_torque, i, tau_i - wp.cross(ov.depth_point - x_i, push) - wp.cross(arm_i, rest))
+            wp.atomic_add(block_torque, j, tau_j + push_tau_j + wp.cross(arm_j, rest))
+            wp.atomic_add(block_torque, i, tau_i + push_tau_i - wp.cross(arm_i, rest))
             wp.atomic_add(stats, 0, 1.0)
             wp.atomic_max(stats, 1, law_w[3])
             if load.friction_work > 0.0:

@@ -52,10 +52,12 @@ it is twice the work put in).
 Overlap-volume law (``material.contact_law = "overlap_volume"``, :mod:`granwarp.kernels.overlap`):
 the normal spring is the potential of the pair's pose
 
-    W = kn V d / 2,   d = max(d_v, V / A_ref),
+    W = kn V d / 2,   d = smax(d_v, V / A_ref),
 
 ``V`` (m^3) the overlap volume of the two tets (of the tet and the solid behind a wall), ``d_v``
-(m) the depth of the vertex that lies deepest inside the other body (``Overlap.depth``) and
+(m) the vertex depth (``Overlap.depth``: the contraharmonic mean of the depths of the vertices that
+lie inside the other body, the depth of a lone vertex, an edge or a flat face, without the kinks of
+the deepest vertex's), ``smax`` a smooth maximum (:func:`overlap_spring`) and
 ``A_ref`` a fixed reference area of the pair (m^2, the smaller mean face area of the two blocks,
 the block's own for a wall). On a face pressed flat by ``d`` (``V = A d``) it is the common plane's
 ``kn A d^2 / 2``: the same stiffness ``kn A``; at a vertex (``V = A d / 3``) the force is
@@ -64,9 +66,11 @@ the contact stiffness does not depend on which feature touches first. ``V / A_re
 where no vertex is inside (edge-edge overlaps) or a face larger than ``A_ref`` presses flat: every
 overlapping pair gets a force. ``W`` is a function of the pose, so the law conserves energy
 (Feng, Han and Owen 2012): the force and torque are its exact gradient, ``dW/dV dV/dx`` (the
-overlap's wrench, :func:`granwarp.kernels.overlap.overlap_wrench`) plus ``dW/dd_v dd_v/dx`` (a point
-force ``kn V / 2`` along ``Overlap.depth_normal`` at the deepest vertex), from
-:func:`overlap_spring`. Under the potential ``kn V^2 / (2 A_ref)`` alone (an earlier form, the
+overlap's wrench, :func:`granwarp.kernels.overlap.overlap_wrench`) plus ``dW/dd_v dd_v/dx`` (point
+forces at the vertices inside, :func:`granwarp.kernels.overlap.depth_wrench`), from
+:func:`overlap_spring`. The potential has continuous derivatives (the deepest vertex's depth and a
+plain max have kinks where vertices are equally deep or the two depths cross, and an explicit step
+across such kinks feeds energy in: a cube pressed flat between walls gained 2.4% of their work). Under the potential ``kn V^2 / (2 A_ref)`` alone (an earlier form, the
 fallback here) a vertex pressed by ``d`` pushes with ``~ d^5`` and a 4 cm sphere landing on a
 vertex stayed in contact 2.5 times Hertz's time even at ``kn = 30 E/h``. The callers pass
 :func:`contact_law` the spring's force ``F_s = |F|`` through an equivalent ``depth`` (``F_s / (kn A)``,
@@ -160,16 +164,33 @@ def energy_dashpot(factor: float, spring: float, damping_velocity: float, energy
     return wp.min(factor * spring / v_ref, 0.5 / (dt * inv_mass))
 
 
+#: the width of the smooth maximum of the overlap law's two depths (:func:`overlap_spring`): it
+#: overshoots the larger by 10% where they are equal, 1.1% where one is twice the other and 0.25% where
+#: one is far the larger
+DEPTH_BLEND = wp.constant(0.1)
+
+
 @wp.func
 def overlap_spring(volume: float, vertex_depth: float, reference_area: float):
-    """The overlap-volume potential ``W = kn V d / 2``, ``d = max(d_v, V / A_ref)``, per unit
-    ``kn``: ``volume`` V (m^3), ``vertex_depth`` d_v (m), ``reference_area`` A_ref (m^2). Returns
+    """The overlap-volume potential ``W = kn V d / 2``, ``d = smax(d_v, V / A_ref)``, per unit
+    ``kn``: ``volume`` V (m^3), ``vertex_depth`` d_v (m), ``reference_area`` A_ref (m^2).
+    ``smax(a, b) = (a + b + sqrt((a - b)^2 + e^2 (a + b)^2)) / 2`` (``e`` = :data:`DEPTH_BLEND`) is
+    a smooth maximum, so the force has no jump where the two depths cross. Returns
     ``wp.vec4(dW/dV, dW/dd_v, W, d) / kn`` in m, m^3, m^4 and m (``d`` unscaled): the force is
     ``kn (dW/dV dV/dx + dW/dd_v dd_v/dx)``."""
-    fallback = volume / reference_area
-    if vertex_depth >= fallback:
-        return wp.vec4(0.5 * vertex_depth, 0.5 * volume, 0.5 * volume * vertex_depth, vertex_depth)
-    return wp.vec4(fallback, 0.0, 0.5 * volume * fallback, fallback)
+    a = vertex_depth
+    b = volume / reference_area
+    total = a + b
+    if volume <= 0.0 or total <= 0.0:
+        return wp.vec4(0.0)
+    # in units of a + b: no square of a depth, which underflows for the 1e-20 m overlaps of a first touch
+    t = (a - b) / total
+    e2 = DEPTH_BLEND * DEPTH_BLEND
+    root = wp.sqrt(t * t + e2)
+    d = 0.5 * total * (1.0 + root)
+    d_a = 0.5 * (1.0 + (t + e2) / root)
+    d_b = 0.5 * (1.0 + (e2 - t) / root)
+    return wp.vec4(0.5 * d + 0.5 * volume * d_b / reference_area, 0.5 * volume * d_a, 0.5 * volume * d, d)
 
 
 @wp.func
@@ -207,7 +228,12 @@ def contact_law(
     f_t_len = wp.length(f_t)
     cap = friction * f_n
     work = float(0.0)
-    if f_t_len > cap:
+    if friction <= 0.0:
+        # frictionless: no tangential spring at all (loaded by v_t dt and cut at once, it would book
+        # kt A (v_t dt)^2 / 2 a step as friction and as much negative spring work: books only)
+        s = wp.vec3(0.0)
+        f_t = wp.vec3(0.0)
+    elif f_t_len > cap:
         if f_t_len > 0.0 and k_t > 0.0:
             scale = cap / f_t_len
             s_new = s * scale

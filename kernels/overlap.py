@@ -122,14 +122,22 @@ class Overlap:
     (m^2), ``torque`` on B about ``centroid`` (m^3; on A: minus it), the central-axis ``point``
     nearest to ``centroid`` (m) and the couple ``twist`` about ``normal`` (m^3).
 
-    The deepest vertex: ``depth`` (m), how far the vertex of either body that lies deepest inside the
-    other is from the other's boundary (``min_j (H_j - N_j . v)`` over the other's face planes; the
-    wall's plane for a wall; 0 when no vertex is inside, as in an edge-edge overlap, or when
-    ``volume`` is 0), that vertex ``depth_point`` (world, m) and the unit ``depth_normal``: moving B
-    by ``delta`` (A fixed) changes ``depth`` by ``-depth_normal . delta``, and turning either body
-    about a point moves ``depth`` as a push along ``depth_normal`` at ``depth_point`` would (for a
-    vertex of B inside A: A's outward normal of the nearest face; for a vertex of A inside B: minus
-    B's; for a wall its normal)."""
+    The vertex depth: ``depth`` (m), the contraharmonic mean ``sum d_k^3 / sum d_k^2`` of the depths
+    ``d_k`` of the vertices of either body that lie inside the other (a vertex's depth: the smooth
+    minimum ``(sum_j h_j^-4)^(-1/4)`` of its distances ``h_j = H_j - N_j . v`` to the other's face
+    planes, :func:`_vertex_depths`; for a wall, its distance to the plane; 0 when no vertex is
+    inside, as in an edge-edge overlap, or when ``volume`` is 0). It is the depth of a lone vertex,
+    of an edge or a face pressed flat (equal depths), and unlike the deepest vertex's depth it has no
+    kink where two vertices are equally deep or a vertex is equally near two faces: the force field
+    stays continuous as a face pressed flat rocks (the deepest vertex's jumps between its corners fed
+    energy into a compressed block).
+    Its gradient: ``depth_gradient`` (dimensionless) and ``depth_moment`` (m): moving B by ``delta``
+    (A fixed) changes ``depth`` by ``-depth_gradient . delta``, and turning B by ``theta`` about a
+    point ``p`` changes it by ``-(depth_moment + (centroid - p) x depth_gradient) . theta`` (A by
+    ``theta``: the opposite), as point pushes ``w_k m_k`` at the vertices would, ``m_k`` the push
+    normal of a vertex (A's outward face normals weighted by ``(d / h_j)^5`` for a vertex of B, minus
+    B's for a vertex of A; a wall's normal), and
+    ``w_k = d_k (3 d_k - 2 depth) / sum d^2`` (:func:`depth_wrench`)."""
 
     volume: float
     centroid: wp.vec3
@@ -139,8 +147,8 @@ class Overlap:
     point: wp.vec3
     twist: float
     depth: float
-    depth_point: wp.vec3
-    depth_normal: wp.vec3
+    depth_gradient: wp.vec3
+    depth_moment: wp.vec3
 
 
 # --------------------------------------------------------------------------------------
@@ -314,34 +322,85 @@ def _empty(org: wp.vec3) -> Overlap:
     r.point = org
     r.twist = 0.0
     r.depth = 0.0
-    r.depth_point = org
-    r.depth_normal = wp.vec3(0.0)
+    r.depth_gradient = wp.vec3(0.0)
+    r.depth_moment = wp.vec3(0.0)
+    return r
+
+
+@wp.struct
+class _DepthSums:
+    """Sums over the vertices inside the other body of their depths ``u = d / L`` and push normals
+    ``m`` (positions ``p`` relative to the pair's origin): ``s2 = sum u^2``, ``s3 = sum u^3``,
+    ``f2 = sum u^2 m``, ``f1 = sum u m``, ``t2 = sum u^2 p x m``, ``t1 = sum u p x m``."""
+
+    s2: float
+    s3: float
+    f2: wp.vec3
+    f1: wp.vec3
+    t2: wp.vec3
+    t1: wp.vec3
+
+
+@wp.func
+def _add_vertex(acc: _DepthSums, u: float, p: wp.vec3, m: wp.vec3) -> _DepthSums:
+    r = acc
+    u2 = u * u
+    r.s2 = acc.s2 + u2
+    r.s3 = acc.s3 + u2 * u
+    r.f2 = acc.f2 + u2 * m
+    r.f1 = acc.f1 + u * m
+    pm = wp.cross(p, m)
+    r.t2 = acc.t2 + u2 * pm
+    r.t1 = acc.t1 + u * pm
     return r
 
 
 @wp.func
-def _deepest_vertex(V: mat43, N: mat43, H: wp.vec4):
-    """The vertex of ``V`` deepest inside the tet of face planes (``N``, ``H``): its depth
-    ``min_j (H_j - N_j . v)`` (m; 0 when no vertex is inside), its index (-1 then) and the outward
-    normal ``N_j`` of the nearest face."""
-    best = float(0.0)
-    idx = int(-1)
-    nb = wp.vec3(0.0)
+def _vertex_depths(acc: _DepthSums, V: mat43, N: mat43, H: wp.vec4, sign: float, inv_L: float) -> _DepthSums:
+    """Add the vertices of ``V`` inside the tet of face planes (``N``, ``H``). A vertex's depth is
+    the smooth minimum ``d = (sum_j h_j^-4)^(-1/4)`` of its distances ``h_j = H_j - N_j . v`` to the
+    planes (the nearest one's within 16% where two are equally near, and 0 as the vertex leaves
+    through any face), its push normal ``sign sum_j (d / h_j)^5 N_j`` (``sign N_j`` moves ``h_j``)."""
+    r = acc
     for i in range(4):
-        d = float(1.0e30)
-        nn = wp.vec3(0.0)
+        h_min = float(1.0e30)
         for j in range(4):
             n = N[j]
             if wp.dot(n, n) > 0.5:
-                dj = H[j] - wp.dot(n, V[i])
-                if dj < d:
-                    d = dj
-                    nn = n
-        if d > best and d < 1.0e29:
-            best = d
-            idx = i
-            nb = nn
-    return best, idx, nb
+                h_min = wp.min(h_min, H[j] - wp.dot(n, V[i]))
+        if h_min > 0.0 and h_min < 1.0e29:
+            # in units of the nearest plane's distance: every ratio in (0, 1]
+            total = float(0.0)
+            for j in range(4):
+                n = N[j]
+                if wp.dot(n, n) > 0.5:
+                    q = h_min / (H[j] - wp.dot(n, V[i]))
+                    q2 = q * q
+                    total += q2 * q2
+            scale = 1.0 / wp.sqrt(wp.sqrt(total))  # d / h_min
+            m = wp.vec3(0.0)
+            for j in range(4):
+                n = N[j]
+                if wp.dot(n, n) > 0.5:
+                    q = scale * h_min / (H[j] - wp.dot(n, V[i]))  # d / h_j
+                    q2 = q * q
+                    m += (q2 * q2 * q) * n
+            r = _add_vertex(r, scale * h_min * inv_L, V[i], sign * m)
+    return r
+
+
+@wp.func
+def _set_depth(ov: Overlap, acc: _DepthSums, L: float, org: wp.vec3) -> Overlap:
+    """The vertex depth of ``ov`` and its gradient from the sums (see :class:`Overlap`)."""
+    r = ov
+    if acc.s2 > 0.0:
+        u = acc.s3 / acc.s2
+        grad = (3.0 * acc.f2 - 2.0 * u * acc.f1) / acc.s2
+        moment = (3.0 * acc.t2 - 2.0 * u * acc.t1) / acc.s2  # about org
+        r.depth = u * L
+        r.depth_gradient = grad
+        r.depth_moment = moment - wp.cross(ov.centroid - org, grad)
+    return r
 
 
 @wp.func
@@ -478,16 +537,10 @@ def tet_tet_overlap(
         fnz[f] = fn[2]
     ov = _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 8, 4, False, L, org)
     if ov.volume > 0.0:
-        db, ib, nb = _deepest_vertex(B, NA, HA)
-        da, ia, na = _deepest_vertex(A, NB, HB)
-        if db >= da and ib >= 0:
-            ov.depth = db
-            ov.depth_point = org + B[ib]
-            ov.depth_normal = nb
-        elif ia >= 0:
-            ov.depth = da
-            ov.depth_point = org + A[ia]
-            ov.depth_normal = -na
+        acc = _DepthSums()
+        acc = _vertex_depths(acc, B, NA, HA, 1.0, 1.0 / L)
+        acc = _vertex_depths(acc, A, NB, HB, -1.0, 1.0 / L)
+        ov = _set_depth(ov, acc, L, org)
     return ov
 
 
@@ -575,13 +628,12 @@ def tet_halfspace_overlap(
         fnz[j + 1] = fn[2]
     ov = _finish(fa, fcx, fcy, fcz, fnx, fny, fnz, 5, 1, True, L, org)
     if ov.volume > 0.0:
-        deep = int(0)
+        acc = _DepthSums()
         for i in range(4):
-            if wp.dot(nw, V[i]) < wp.dot(nw, V[deep]):
-                deep = i
-        ov.depth = wp.max(hw - wp.dot(nw, V[deep]), 0.0)
-        ov.depth_point = org + V[deep]
-        ov.depth_normal = nw
+            d = hw - wp.dot(nw, V[i])
+            if d > 0.0:
+                acc = _add_vertex(acc, d / L, V[i], nw)
+        ov = _set_depth(ov, acc, L, org)
     return ov
 
 
@@ -593,6 +645,18 @@ def overlap_wrench(ov: Overlap, k: float, ca: wp.vec3, cb: wp.vec3):
     f = (k * ov.area) * ov.normal
     tb = k * ov.torque + wp.cross(ov.centroid - cb, f)
     ta = -k * ov.torque - wp.cross(ov.centroid - ca, f)
+    return f, ta, tb
+
+
+@wp.func
+def depth_wrench(ov: Overlap, g: float, ca: wp.vec3, cb: wp.vec3):
+    """Force on B (N) and torques on A about ``ca`` and on B about ``cb`` (N m) for the potential
+    ``W = g depth`` (``g`` in N; for ``W(depth)`` pass ``g = dW/d depth``): the vertex pushes of
+    :class:`Overlap`. Returns ``(force_b, torque_a, torque_b)``; the force on A is ``-force_b``."""
+    f = g * ov.depth_gradient
+    couple = g * ov.depth_moment
+    tb = couple + wp.cross(ov.centroid - cb, f)
+    ta = -couple - wp.cross(ov.centroid - ca, f)
     return f, ta, tb
 
 

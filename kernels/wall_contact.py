@@ -12,8 +12,8 @@ the fragment's effective mass there and the elastic energy of all its contacts w
 spring's energy and last overlap in ``wall_normal_spring``).
 
 Under the overlap-volume law (``Model.contact_law`` = :data:`OVERLAP_VOLUME`, its own kernel) the
-normal spring is the potential ``W = k V d / 2``, ``d = max(d_v, V / A_ref)``, of the volume ``V``
-of the tet behind the wall and the depth ``d_v`` of its deepest vertex there
+normal spring is the potential ``W = k V d / 2``, ``d = smax(d_v, V / A_ref)``, of the volume ``V``
+of the tet behind the wall and the depth ``d_v`` of its vertices there
 (:func:`granwarp.kernels.overlap.tet_halfspace_overlap`; ``k`` the wall's stiffness, ``A_ref`` the
 block's mean face area; see :mod:`granwarp.kernels.contact_force`), applied as its exact force and
 torque; the dashpot and the tangential spring act at the overlap's centroid, and a measuring point
@@ -53,7 +53,7 @@ from .contact_force import (
     rigid_velocity,
 )
 from .narrow_phase import tet_halfspace_contact
-from .overlap import overlap_wrench, tet_halfspace_overlap
+from .overlap import depth_wrench, overlap_wrench, tet_halfspace_overlap
 
 wp.set_module_options({"enable_backward": False})
 
@@ -249,8 +249,8 @@ def make_wall_contact_kernel(law: int):
             else:
                 q = block_orientation[i]
                 v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
-                # the overlap of the tet with the solid behind the wall: W = kn V d / 2, d = max(d_v, V / A_ref),
-                # d_v the deepest vertex's depth behind the wall, A_ref the block's mean face area
+                # the overlap of the tet with the solid behind the wall: W = kn V d / 2, d = smax(d_v, V / A_ref),
+                # d_v the depth of the vertices behind the wall, A_ref the block's mean face area
                 ov = tet_halfspace_overlap(v0, v1, v2, v3, p, n)
                 if ov.volume <= 0.0 or ov.area <= 0.0:
                     left += open_volume_pair(
@@ -259,7 +259,8 @@ def make_wall_contact_kernel(law: int):
                     continue
                 mask = mask | (1 << k)
                 law_w = overlap_spring(ov.volume, ov.depth, block_face_area[i])
-                push = (wall_stiffness[k] * law_w[1]) * ov.depth_normal  # on the tet at its deepest vertex (N)
+                # the vertices' pushes on the tet (N) and their torque about its centroid
+                push, _push_tau_wall, push_tau = depth_wrench(ov, wall_stiffness[k] * law_w[1], x, x)
                 point = ov.centroid
                 v = block_velocity[i]
                 w = block_angular_velocity[i]
@@ -292,7 +293,7 @@ def make_wall_contact_kernel(law: int):
                 f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[k] * law_w[0], x, x)
                 rest = (load.normal_force - spring) * n + load.tangential_force
                 force = f_e + push + rest
-                tau = tau + wp.cross(ov.depth_point - x, push)
+                tau = tau + push_tau
                 wall_tangential_out[slot] = load.tangential
                 wall_normal_spring_out[slot] = wp.vec2(potential, depth)
                 wp.atomic_add(block_force, i, force)

@@ -252,65 +252,83 @@ def test_force_and_torque_are_volume_gradient_float32(device):
 
 def vertex_depths(A, B):
     """float64 depth inside the other tet of each of the 8 vertices (n, 8) (B's four in A, then A's
-    in B; positive inside) and the margins of the nearest face (n, 8): second nearest minus nearest."""
-    depth, margin = np.zeros((A.shape[0], 8)), np.zeros((A.shape[0], 8))
+    in B): the smooth minimum ``(sum_j h_j^-4)^(-1/4)`` of its distances ``h_j`` to the other's face
+    planes where all are positive (inside), else the nearest plane's signed distance (<= 0)."""
+    depth = np.zeros((A.shape[0], 8))
     for k, (a, b) in enumerate(zip(A, B)):
         for half, (outer, inner) in enumerate(((a, b), (b, a))):
             hs = halfspaces(outer)
-            d = np.sort(-(inner @ hs[:, :3].T + hs[:, 3]), axis=1)  # (vertex, plane) distances inside
-            depth[k, 4 * half : 4 * half + 4] = d[:, 0]
-            margin[k, 4 * half : 4 * half + 4] = d[:, 1] - d[:, 0]
-    return depth, margin
+            h = -(inner @ hs[:, :3].T + hs[:, 3])  # (vertex, plane) distances, positive inside
+            inside = h.min(axis=1) > 0
+            soft = np.sum(np.where(inside[:, None], h, 1.0) ** -4.0, axis=1) ** -0.25
+            depth[k, 4 * half : 4 * half + 4] = np.where(inside, soft, h.min(axis=1))
+    return depth
 
 
-def deepest(A, B):
-    """float64 deepest-vertex depth (n,) of the pairs (0 where no vertex is inside)."""
-    return np.maximum(vertex_depths(A, B)[0].max(axis=1), 0.0)
+def contraharmonic(depth):
+    """float64 ``sum d^3 / sum d^2`` over the positive entries of each row of ``depth`` (0 where none)."""
+    d = np.maximum(depth, 0.0)
+    s2 = (d**2).sum(axis=1)
+    return np.where(s2 > 0, (d**3).sum(axis=1) / np.where(s2 > 0, s2, 1.0), 0.0)
+
+
+def vertex_depth(A, B):
+    """float64 vertex depth (n,) of the pairs: the contraharmonic mean of the depths of the vertices
+    inside the other tet (0 where none is inside)."""
+    return contraharmonic(vertex_depths(A, B))
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_deepest_vertex_depth_and_its_gradient(device):
-    """Match the deepest vertex's depth with a float64 oracle over the overlap set, and its direction
-    and point with central differences of that depth under translations and rotations of B where
-    the deepest vertex and its nearest face are unique."""
+def test_vertex_depth_and_its_gradient(device):
+    """Match the vertex depth with a float64 oracle over the overlap set, and its gradient
+    (``depth_gradient``, ``depth_moment``) with central differences of that depth under translations
+    and rotations of B, pairs with several vertices inside at nearly equal depths included."""
     A, B, kinds = overlap_set(seed=6)
     L = longest_edge(A, B)
     r = tet_overlap(A, B, device=device)
-    ref = deepest(A, B)
+    ref = vertex_depth(A, B)
     on = r["volume"] > 0
     # beyond the float32 rounding of the pair's world position (the kernel works about their midpoint)
     world = 8 * EPS32 * np.abs(np.concatenate([A, B], axis=1)).max(axis=(1, 2))
     err = (np.abs(r["depth"] - ref)[on] - world[on]) / L[on]
-    print(f"\ndeepest vertex: {np.count_nonzero(ref[on] > 0)} of {on.sum()} overlaps have one inside; depth error max {err.max():.1e} L")
+    print(f"\nvertex depth: {np.count_nonzero(ref[on] > 0)} of {on.sum()} overlaps have one inside; depth error max {err.max():.1e} L")
     assert err.max() < 1e-6
     assert np.all(r["depth"][~on] == 0.0)
-    # gradient where the max and the min are unique by a margin (the depth has kinks at the ties)
-    depth, margin = vertex_depths(A, B)
+    # the gradient has no kink where two vertices are equally deep or a vertex equally near two faces
+    # (the deepest vertex's depth has one there): where a vertex is inside by 1% of L or more
+    depth = vertex_depths(A, B)
+    clear = on & (ref > 1e-2 * L)
     top = np.sort(depth, axis=1)
-    best = np.argmax(depth, axis=1)
-    clear = on & (top[:, -1] > 1e-2 * L) & (top[:, -1] - top[:, -2] > 1e-2 * L) & (margin[np.arange(len(A)), best] > 1e-2 * L)
-    assert clear.sum() > 40
+    ties = clear & (top[:, -2] > 0.0) & (top[:, -1] - top[:, -2] < 5e-2 * L)
+    assert clear.sum() > 40 and ties.sum() > 0
     A, B, L, r = A[clear], B[clear], L[clear], {k: v[clear] for k, v in r.items()}
     n, h = A.shape[0], 1e-5 * L
     cb = B.mean(1)
     for k in range(3):
         d = np.zeros((n, 3))
         d[:, k] = h
-        gx = (deepest(A, moved(B, cb, shift=d)) - deepest(A, moved(B, cb, shift=-d))) / (2 * h)
+        gx = (vertex_depth(A, moved(B, cb, shift=d)) - vertex_depth(A, moved(B, cb, shift=-d))) / (2 * h)
         t = d / L[:, None]
-        gt = (deepest(A, moved(B, cb, rot=t)) - deepest(A, moved(B, cb, rot=-t))) / (2 * h / L)
-        # d depth = -depth_normal . delta_x and -((p - c_B) x depth_normal) . delta_theta
-        assert np.abs(gx + r["depth_normal"][:, k]).max() < 1e-5
-        assert (np.abs(gt + np.cross(r["depth_point"] - cb, r["depth_normal"])[:, k]) / L).max() < 1e-5
-    # walls: the deepest vertex behind the plane, along the wall's normal
+        gt = (vertex_depth(A, moved(B, cb, rot=t)) - vertex_depth(A, moved(B, cb, rot=-t))) / (2 * h / L)
+        # d depth = -depth_gradient . delta_x and -(depth_moment + (centroid - c_B) x depth_gradient) . delta_theta
+        assert np.abs(gx + r["depth_gradient"][:, k]).max() < 1e-4
+        moment = r["depth_moment"] + np.cross(r["centroid"] - cb, r["depth_gradient"])
+        assert (np.abs(gt + moment[:, k]) / L).max() < 1e-4
+    # walls: the vertices behind the plane, their pushes along the wall's normal
     T, P, N = wall_set(13)
     w = halfspace_overlap(T, P, N, device=device)
     nn = N / np.linalg.norm(N, axis=1)[:, None]
     behind = np.einsum("ni,ni->n", P, nn)[:, None] - np.einsum("nki,ni->nk", T, nn)
     hit = w["volume"] > 0
     assert hit.sum() > 0.5 * len(T)
-    np.testing.assert_allclose(w["depth"][hit], behind.max(axis=1)[hit], atol=1e-6 * longest_edge(T, T).max() + 8 * EPS32 * 0.2)
-    np.testing.assert_allclose(w["depth_normal"][hit], nn[hit], atol=1e-6)
+    np.testing.assert_allclose(w["depth"][hit], contraharmonic(behind)[hit], atol=1e-6 * longest_edge(T, T).max() + 8 * EPS32 * 0.2)
+    # d depth / d(plane offset) = sum of the weights
+    h = 1e-6
+    up = contraharmonic(behind + h)
+    down = contraharmonic(behind - h)
+    weight = (up - down) / (2 * h)
+    ok = hit & (np.min(np.abs(behind), axis=1) > 1e-4)
+    np.testing.assert_allclose(w["depth_gradient"][ok], weight[ok, None] * nn[ok], atol=1e-4)
 
 
 @pytest.mark.parametrize("device", DEVICES)
