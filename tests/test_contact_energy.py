@@ -10,6 +10,7 @@ Coarse meshes (4 cm spheres of 1.5 cm tets, 78 blocks), no gravity unless said.
 
 import textwrap
 
+import meshio
 import numpy as np
 import pytest
 import warp as wp
@@ -23,7 +24,7 @@ from granwarp.diagnostics import diagnostics, energy_budget
 from granwarp.geometry import quat_to_matrix
 from granwarp.kernels.contact_force import overlap_spring
 from granwarp.kernels.overlap import tet_overlap
-from granwarp.mesh import instance_grains, matrix_to_quat, mesh_sphere, random_quaternions
+from granwarp.mesh import instance_grains, matrix_to_quat, mesh_box, mesh_sphere, random_quaternions
 from granwarp.solver import Solver
 
 DIAMETER, MESH = 0.04, 0.015
@@ -348,10 +349,6 @@ def compressed_cubes(device, tmp_path, count, law="overlap_volume"):
     """``count`` 2 cm cubes of 7.5 mm tets stacked face to face on the floor, elastic and without any
     dissipation (unbreakable, restitution 1, no beam dashpot, frictionless), squeezed by floor and plate
     closing at 0.25 m/s: a Simulation (the cubes' faces lie flat on the walls and on each other)."""
-    import meshio
-
-    from granwarp.calibration.stiffness import mesh_box
-
     side = 0.02
     mesh = mesh_box(side, 0.0075)
     path = tmp_path / "cube.vtu"
