@@ -62,6 +62,11 @@ class Material:
         "fracture energy G_f of the bonds: past its strength a beam softens linearly to zero stress at the opening "
         "2 G_f / tensile strength (crack band: the energy per crack area is G_f at any mesh size); unset: brittle bonds",
     )
+    bond_friction: float = setting(
+        0.0, ck.non_negative, "",
+        "internal friction coefficient of the bonds (Mohr-Coulomb): a beam's shear strength is its shear strength plus "
+        "this times the compressive axial stress across it; 0: the shear strength alone",
+    )
     weibull_modulus: float | None = setting(
         None, ck.optional(ck.positive), "",
         "Weibull modulus m of the bond strengths: each beam's tensile and shear strength times one Weibull(m) factor "

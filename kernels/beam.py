@@ -17,12 +17,13 @@ does not accumulate in the beam state:
   (moment equilibrium of the free beam), which makes the beam network conserve angular momentum.
 
 Failure (checked on the elastic part only, at the bond section half-way along the beam): tensile
-``N/A + |M| r / I > sigma_t`` or shear ``|V|/A + |T| r / J > tau_c``; a broken beam never acts again and its elastic energy is booked as
+``N/A + |M| r / I > sigma_t`` or shear ``|V|/A + |T| r / J > tau_c + mu max(-N/A, 0)`` (``mu`` =
+``material.bond_friction``, Mohr-Coulomb; 0 by default); a broken beam never acts again and its elastic energy is booked as
 dissipated.
 
 Softening (crack band; a beam with ``beam_softening_limit`` ``kappa_f > 1``, from
 ``material.fracture_energy``): the failure ratio ``r = max(tensile stress / sigma_t, shear stress /
-tau_c)`` of the undamaged loads drives a damage ``D`` (``State.beam_damage``, carried from step to
+(tau_c + mu max(-N/A, 0)))`` of the undamaged loads drives a damage ``D`` (``State.beam_damage``, carried from step to
 step; the kernel writes it only where it grows) through its history maximum ``kappa``: ``D = 0`` for ``kappa <= 1``,
 ``1 - D = (kappa_f - kappa) / (kappa (kappa_f - 1))`` up to ``kappa_f``, where the beam breaks. The
 damaged beam's loads are ``(1 - D)`` times the elastic ones, except the axial force while the beam is
@@ -228,6 +229,7 @@ def beam_forces_kernel(
     beam_tensile_strength: wp.array(dtype=float),
     beam_shear_strength: wp.array(dtype=float),
     beam_softening_limit: wp.array(dtype=float),
+    bond_friction: float,
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -278,11 +280,13 @@ def beam_forces_kernel(
 
     # strength check on the elastic loads
     stress = beam_stress(elastic, beam_area[b], L)
+    # Mohr-Coulomb: compression across the bond raises its shear strength (0: the shear strength alone)
+    shear_strength = beam_shear_strength[b] + bond_friction * wp.max(-elastic.force_j[0] / beam_area[b], 0.0)
     limit = beam_softening_limit[b]
     damage = 0.0
     if limit <= 1.0:
         # brittle: breaks at the strength
-        if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
+        if stress[0] > beam_tensile_strength[b] or stress[1] > shear_strength:
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
             wp.atomic_add(energy_broken, 0, wp.float64(beam_elastic_energy(elastic, dfm)))
@@ -290,7 +294,7 @@ def beam_forces_kernel(
     else:
         # softening: the damage follows the history maximum of the failure ratio
         damage = beam_damage_in[b]
-        ratio = wp.max(stress[0] / beam_tensile_strength[b], stress[1] / beam_shear_strength[b])
+        ratio = wp.max(stress[0] / beam_tensile_strength[b], stress[1] / shear_strength)
         if ratio >= limit:
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
@@ -401,6 +405,7 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
             model.beam_tensile_strength,
             model.beam_shear_strength,
             model.beam_softening_limit,
+            float(model.material.bond_friction),
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,

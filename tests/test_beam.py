@@ -5,6 +5,7 @@ import pytest
 from helpers import DEVICES, bipyramid, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder, beam_local_stiffness
+from granwarp.diagnostics import beam_measures
 from granwarp.kernels.beam import launch_beam_forces
 
 
@@ -159,3 +160,33 @@ def test_beam_breaks_past_strength_and_stays_broken(device):
     assert state.beam_intact.numpy()[0] == 0
     np.testing.assert_array_equal(state.block_force.numpy(), 0.0)
     assert state.energy_broken.numpy()[0] > 0.0
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_compression_raises_the_shear_strength_by_the_bond_friction(device):
+    """Check the Mohr-Coulomb bond: sheared under an axial compression sigma, a beam breaks past
+    tau_c + mu sigma (material.bond_friction = mu), and past tau_c alone with mu = 0."""
+    mu, sigma = 0.5, 4.0e6
+    for friction in (0.0, mu):
+        model, i, j = _pair(device, bond_friction=friction)
+        E, G, kappa, A, L, I = _section(model)
+        axis_sign = np.sign(model.host["block_rest_position"][j, 2] - model.host["block_rest_position"][i, 2])
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+        u = np.zeros((2, 3))
+        u[j, 2] = -axis_sign * sigma * L / E  # shortened: N / A = -sigma
+        u[j, 0] = 1.0e-7
+        _, _, state = _loads(model, u, q)
+        _, stress = beam_measures(model, state)
+        tension, shear = stress[0]
+        np.testing.assert_allclose(tension, -sigma, rtol=1e-3)  # the orientations held: no bending at the bond
+        per_m = shear / 1.0e-7  # shear stress per lateral metre (linear)
+        strength = model.material.shear_strength + friction * sigma
+        for factor, intact in ((0.97, 1), (1.03, 0)):
+            u[j, 0] = factor * strength / per_m
+            _, _, state = _loads(model, u, q)
+            assert state.beam_intact.numpy()[0] == intact, (friction, factor)
+        if friction > 0.0:
+            # above the plain shear strength, below the raised one: intact
+            u[j, 0] = 1.03 * model.material.shear_strength / per_m
+            _, _, state = _loads(model, u, q)
+            assert state.beam_intact.numpy()[0] == 1
