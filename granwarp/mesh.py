@@ -358,13 +358,28 @@ def mesh_box(side: float, mesh_size: float, cache_dir=None) -> TetMesh:
     h = float(mesh_size)
     if not (math.isfinite(side) and math.isfinite(h) and 0.0 < h < side):
         raise MeshError(f"calibration specimen: mesh_size must be positive and below the cube side (got mesh_size={mesh_size!r}, side={side!r})")
-    params = {"shape": "box", "side": repr(side), "mesh_size": repr(h), "gmsh": _gmsh_version(), "revision": _MESHER_REVISION}
+    params = {"shape": "box", "side": repr(side), "mesh_size": repr(h), "revision": _MESHER_REVISION}
     folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    path, key = _cache_path(folder, "box", params)
+    return _cached_mesh(folder, "box", params, lambda: _gmsh_mesh("box", side, h, f"the calibration cube (side {side:g} m, mesh size {h:g} m)"))
+
+
+def _cached_mesh(folder: Path, shape: str, params: dict, mesh) -> TetMesh:
+    """The mesh of ``params`` (the recipe, without the gmsh version) from the cache in ``folder``,
+    else ``mesh()`` (gmsh), cached; without gmsh here (e.g. a GPU node) a mesh cached elsewhere by
+    any gmsh version will do."""
+    params = dict(params)
+    try:
+        params["gmsh"] = _gmsh_version()
+    except MeshError:
+        found = _find_cached(folder, shape, params)
+        if found is not None:
+            return found
+        raise
+    path, key = _cache_path(folder, shape, params)
     cached = _read_cache(path, key)
     if cached is not None:
         return cached
-    result = _gmsh_mesh("box", side, h, f"the calibration cube (side {side:g} m, mesh size {h:g} m)")
+    result = mesh()
     _write_cache(path, key, result)
     return result
 
@@ -397,21 +412,7 @@ def mesh_sphere(diameter: float, mesh_size: float, cache_dir=None) -> TetMesh:
 
     folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     params = {"shape": "sphere", "diameter": repr(d), "mesh_size": repr(h), "revision": _MESHER_REVISION}
-    try:
-        params["gmsh"] = _gmsh_version()
-    except MeshError:
-        # no gmsh here (e.g. a GPU node): a mesh cached elsewhere by any gmsh version will do
-        mesh = _find_cached(folder, "sphere", params)
-        if mesh is not None:
-            return mesh
-        raise
-    path, key = _cache_path(folder, "sphere", params)
-    mesh = _read_cache(path, key)
-    if mesh is not None:
-        return mesh
-    mesh = _gmsh_sphere(0.5 * d, h)
-    _write_cache(path, key, mesh)
-    return mesh
+    return _cached_mesh(folder, "sphere", params, lambda: _gmsh_sphere(0.5 * d, h))
 
 
 # --------------------------------------------------------------------------- files

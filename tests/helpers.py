@@ -11,6 +11,25 @@ if hasattr(wp, "LOG_ERROR"):
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
+#: on CUDA float32 atomics add the loads of a block in a varying order, so two runs of one model
+#: differ by round-off that the steps then carry on: after the 300 steps of a 20 m/s impact that
+#: breaks beams, 2.6e-13 m on displacements of 3e-4 m (9e-10 of the field) on an H200. Runs compared
+#: on CUDA agree to this fraction of each float field's largest entry; on the CPU, bit for bit
+CUDA_ROUND_OFF = 1.0e-6
+
+
+def assert_states_match(a, b, names, device):
+    """Assert that the arrays ``names`` of States ``a`` and ``b`` are equal: bit for bit on the CPU
+    (and for integer fields), within :data:`CUDA_ROUND_OFF` of each float field's largest entry on CUDA."""
+    for name in names:
+        x, y = getattr(a, name).numpy(), getattr(b, name).numpy()
+        if device == "cpu" or x.dtype.kind != "f":
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            x, y = x.astype(np.float64), y.astype(np.float64)
+            scale = float(np.abs(y).max())
+            assert np.abs(x - y).max() <= CUDA_ROUND_OFF * scale, f"{name}: {np.abs(x - y).max():.3g} of {scale:.3g}"
+
 #: the reduced crush (validation/reduced_crush.toml): two coarse 4 cm grains side by side in a box, a
 #: plate at 0.05 m/s stopping at 1 kN, unbreakable beams (tests of the rig override what they need)
 CRUSH = (Path(__file__).resolve().parents[1] / "validation" / "reduced_crush.toml").read_text()

@@ -12,7 +12,7 @@ import textwrap
 import numpy as np
 import pytest
 import warp as wp
-from helpers import CRUSH, DEVICES, bipyramid
+from helpers import CRUSH, DEVICES, assert_states_match, bipyramid
 
 import granwarp as gw
 from granwarp import checkpoint as ck
@@ -278,7 +278,7 @@ def _impact(device, material, steps=300, ping_pong=False):
 def test_unset_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatch):
     """Check that without fracture_energy (and with one so small that every beam snaps back to
     brittle) an impact that breaks beams gives every state array bit-identical to the beam kernel as
-    it was before softening."""
+    it was before softening (on CUDA to its run-to-run round-off, tests/helpers.py)."""
     model, state = _impact(device, Material())
     broken = model.beam_count - int(state.beam_intact.numpy().sum())
     assert 0 < broken < model.beam_count
@@ -286,11 +286,9 @@ def test_unset_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatc
         _, tiny = _impact(device, Material(fracture_energy=1.0e-6))
     monkeypatch.setattr("granwarp.solver.launch_beam_forces", _brittle_launch)
     _, reference = _impact(device, Material())
-    for name in state.array_names:
-        if name == "beam_damage":
-            continue
-        np.testing.assert_array_equal(getattr(state, name).numpy(), getattr(reference, name).numpy(), err_msg=name)
-        np.testing.assert_array_equal(getattr(tiny, name).numpy(), getattr(reference, name).numpy(), err_msg=name)
+    names = [name for name in state.array_names if name != "beam_damage"]
+    assert_states_match(state, reference, names, device)
+    assert_states_match(tiny, reference, names, device)
     np.testing.assert_array_equal(state.beam_damage.numpy(), 1.0 - reference.beam_intact.numpy())
 
 
@@ -310,14 +308,13 @@ def test_softening_impact_damages_before_it_breaks(device):
 @pytest.mark.parametrize("device", DEVICES)
 def test_softening_steps_into_another_state_as_in_place(device):
     """Check that stepping from one State into another (the damage carried over) ends where stepping
-    in place does, bit for bit (the load accumulators aside: they stay in the step's input State)."""
+    in place does, bit for bit (the load accumulators aside: they stay in the step's input State; on
+    CUDA to its run-to-run round-off, tests/helpers.py)."""
     _, here = _impact(device, Material(fracture_energy=G_F))
     _, there = _impact(device, Material(fracture_energy=G_F), ping_pong=True)
     assert np.count_nonzero(here.beam_damage.numpy()) > 0
-    for name in here.array_names:
-        if name in ("block_force", "block_torque", "wall_force", "measure_force"):
-            continue
-        np.testing.assert_array_equal(getattr(here, name).numpy(), getattr(there, name).numpy(), err_msg=name)
+    names = [name for name in here.array_names if name not in ("block_force", "block_torque", "wall_force", "measure_force")]
+    assert_states_match(here, there, names, device)
 
 
 def test_version_5_checkpoint_reads_with_the_damage_of_its_broken_beams(tmp_path):

@@ -13,6 +13,7 @@ from granwarp.mesh import (
     TetMesh,
     instance_grains,
     load_mesh,
+    mesh_box,
     mesh_sphere,
     quat_to_matrix,
     random_quaternions,
@@ -98,6 +99,24 @@ def test_second_call_reads_cache_without_gmsh(tmp_path, monkeypatch):
     with pytest.raises(MeshError, match="gmsh"):
         mesh_sphere(0.04, 0.007, cache_dir=tmp_path)
     assert list(tmp_path.iterdir()) == files  # no temporary files left behind
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_a_node_without_gmsh_takes_a_mesh_cached_by_any_gmsh_version(tmp_path, monkeypatch, shape):
+    """Check that where gmsh is not installed at all (no version to key on, as on a GPU node) a sphere
+    and a calibration cube come from a cache written elsewhere, and a mesh not cached names gmsh."""
+    make = (lambda h: mesh_sphere(0.04, h, cache_dir=tmp_path)) if shape == "sphere" else (lambda h: mesh_box(0.02, h, cache_dir=tmp_path))
+    first = make(0.008)
+
+    def no_gmsh():
+        raise MeshError("gmsh is needed to mesh grains but could not be imported")
+
+    monkeypatch.setattr("granwarp.mesh._gmsh_version", no_gmsh)
+    second = make(0.008)
+    np.testing.assert_array_equal(first.points, second.points)
+    np.testing.assert_array_equal(first.tets, second.tets)
+    with pytest.raises(MeshError, match="gmsh"):
+        make(0.009)
 
 
 def test_cache_dir_from_environment(tmp_path, monkeypatch):

@@ -51,6 +51,8 @@ def check_mask(model, state):
 
 FIELDS = ("block_displacement", "block_orientation", "block_velocity", "block_angular_velocity",
           "block_angular_momentum", "wall_position", "wall_tangential", "wall_normal_spring")
+#: the contact histories of FIELDS (see test_in_place_step_matches_two_state_step_to_round_off)
+HISTORIES = ("wall_tangential", "wall_normal_spring")
 ENERGIES = ("block_energy_contact_loss", "block_energy_dashpot", "wall_contact_work", "block_energy_damping",
             "beam_energy_damping", "energy_friction", "wall_work")
 EPS32 = float(np.finfo(np.float32).eps)  # 2^-23: one ulp of 1.0
@@ -106,14 +108,18 @@ def ulp_distance(a, b, scale):
 def test_in_place_step_matches_two_state_step_to_round_off(device):
     """Along the 6000 steps of the corner throw, every 20 steps take one step from the same state both
     in place and into a second state: check that the two results agree within 8 float32 ulps of each
-    field's largest entry (exactly on the CPU, where the order of every sum is fixed), and that the
-    contact masks are equal.
+    kinematic field's largest entry and 64 of the contacts' histories (exactly on the CPU, where the
+    order of every sum is fixed), and that the contact masks are equal.
 
     On CUDA the loads on a block (up to 4 beams and the vertex contacts of 3 walls) and the fragment
     sums are added by atomics in a varying order. One step from equal inputs then differs by the
     rounding of the result (1 ulp) plus that of the reordered sums, a few ulps of the step's increment,
-    which is far below the field itself; 8 ulps bounds both with room. Over thousands of contact steps
-    such differences grow chaotically, so the long comparison above is a CPU test."""
+    which is far below the field itself; 8 ulps bounds both with room (3 measured on an H200). A
+    contact's tangential spring at the Coulomb cap and its normal spring's books are recomputed each
+    step from the normal force ``kn A d - c v_d``, whose dashpot velocity is a fragment's atomic sum and
+    which cancels against the spring: the reordering shows there amplified (34 ulps measured), so 64.
+    Over thousands of contact steps such differences grow chaotically, so the long comparison above is
+    a CPU test."""
     model = corner_model(device)
     dt = 0.5 * model.dt_critical
     solver = Solver(model)
@@ -136,7 +142,8 @@ def test_in_place_step_matches_two_state_step_to_round_off(device):
         else:
             solver.step(one, one, control, None, dt)
     assert touched[:3].all() and not touched[3], "the compared steps include contacts on three walls"
-    assert max(worst.values()) <= 8.0, worst
+    assert max(worst[name] for name in FIELDS if name not in HISTORIES) <= 8.0, worst
+    assert max(worst[name] for name in HISTORIES) <= 64.0, worst
 
 
 def test_more_walls_than_the_mask_holds_is_refused():
