@@ -67,6 +67,11 @@ class Material:
         "internal friction coefficient of the bonds (Mohr-Coulomb): a beam's shear strength is its shear strength plus "
         "this times the compressive axial stress across it; 0: the shear strength alone",
     )
+    bond_moment_factor: float = setting(
+        1.0, ck.unit_interval, "",
+        "moment contribution factor beta of the bonds' strength (as the parallel bonds of bonded-particle models): "
+        "the bending and twisting moments add beta times their edge stress to the tensile and shear stresses; 1: all of it",
+    )
     weibull_modulus: float | None = setting(
         None, ck.optional(ck.positive), "",
         "Weibull modulus m of the bond strengths: each beam's tensile and shear strength times one Weibull(m) factor "

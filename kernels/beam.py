@@ -17,8 +17,8 @@ does not accumulate in the beam state:
   (moment equilibrium of the free beam), which makes the beam network conserve angular momentum.
 
 Failure (checked on the elastic part only, at the bond section half-way along the beam): tensile
-``N/A + |M| r / I > sigma_t`` or shear ``|V|/A + |T| r / J > tau_c + mu max(-N/A, 0)`` (``mu`` =
-``material.bond_friction``, Mohr-Coulomb; 0 by default); a broken beam never acts again and its elastic energy is booked as
+``N/A + beta |M| r / I > sigma_t`` or shear ``|V|/A + beta |T| r / J > tau_c + mu max(-N/A, 0)`` (``mu`` =
+``material.bond_friction``, Mohr-Coulomb, 0 by default; ``beta`` = ``material.bond_moment_factor``, 1 by default); a broken beam never acts again and its elastic energy is booked as
 dissipated.
 
 Softening (crack band; a beam with ``beam_softening_limit`` ``kappa_f > 1``, from
@@ -153,8 +153,10 @@ def beam_deformation(
 
 
 @wp.func
-def beam_stress(loads: BeamEndLoads, area: float, length: float):
-    """Return (tensile stress ``N/A + |M| r/I``, shear stress ``|V|/A + |T| r/J``) in Pa at the bond.
+def bond_stress(loads: BeamEndLoads, area: float, length: float, moment_factor: float):
+    """Return (tensile stress ``N/A + beta |M| r/I``, shear stress ``|V|/A + beta |T| r/J``) in Pa at
+    the bond, ``beta`` = ``moment_factor`` (``material.bond_moment_factor``: how much of the moments'
+    edge stress counts, as the moment-contribution factor of bonded-particle models' parallel bonds).
 
     The bond section is the face the two tets share, half-way along the beam, so the bending moment
     is taken there: ``M_mid = M_i - (L/2) e1 x F_i`` (the internal moment of the half beam). For the
@@ -165,12 +167,18 @@ def beam_stress(loads: BeamEndLoads, area: float, length: float):
     polar = 2.0 * inertia
     axial = loads.force_j[0]  # tension positive
     shear = wp.sqrt(loads.force_j[1] * loads.force_j[1] + loads.force_j[2] * loads.force_j[2])
-    torsion = wp.abs(loads.moment_j[0])
+    torsion = moment_factor * wp.abs(loads.moment_j[0])
     half = 0.5 * length
     m_y = loads.moment_i[1] + half * loads.force_i[2]
     m_z = loads.moment_i[2] - half * loads.force_i[1]
-    bending = wp.sqrt(m_y * m_y + m_z * m_z)
+    bending = moment_factor * wp.sqrt(m_y * m_y + m_z * m_z)
     return wp.vec2(axial / area + bending * r / inertia, shear / area + torsion * r / polar)
+
+
+@wp.func
+def beam_stress(loads: BeamEndLoads, area: float, length: float):
+    """:func:`bond_stress` with the moments' full edge stress (``beta = 1``)."""
+    return bond_stress(loads, area, length, 1.0)
 
 
 @wp.func
@@ -230,6 +238,7 @@ def beam_forces_kernel(
     beam_shear_strength: wp.array(dtype=float),
     beam_softening_limit: wp.array(dtype=float),
     bond_friction: float,
+    bond_moment_factor: float,
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -279,7 +288,7 @@ def beam_forces_kernel(
     elastic = beam_local_loads(dfm.d, dfm.theta_i, dfm.theta_j, L, ka, kt, kb, phi)
 
     # strength check on the elastic loads
-    stress = beam_stress(elastic, beam_area[b], L)
+    stress = bond_stress(elastic, beam_area[b], L, bond_moment_factor)
     # Mohr-Coulomb: compression across the bond raises its shear strength (0: the shear strength alone)
     shear_strength = beam_shear_strength[b] + bond_friction * wp.max(-elastic.force_j[0] / beam_area[b], 0.0)
     limit = beam_softening_limit[b]
@@ -348,11 +357,13 @@ def beam_measure_kernel(
     block_orientation: wp.array(dtype=wp.quat),
     beam_intact: wp.array(dtype=wp.int32),
     beam_damage: wp.array(dtype=float),
+    bond_moment_factor: float,
     energy: wp.array(dtype=wp.float64),
     beam_stress_out: wp.array(dtype=wp.vec2),
 ):
     """Sum the elastic energy ``0.5 d^T K d`` (J) of the intact beams into ``energy[0]`` and write each
-    beam's (tensile, shear) stress (Pa; zero once broken). A damaged beam counts with its damaged
+    beam's (tensile, shear) stress (Pa; zero once broken; :func:`bond_stress`, the moments counting
+    ``bond_moment_factor`` times, as in the strength criterion). A damaged beam counts with its damaged
     loads (:func:`damaged_loads`): ``(1 - D) U_d`` plus the axial share it keeps while shortened, and
     the stress of the loads it carries."""
     b = wp.tid()
@@ -380,7 +391,7 @@ def beam_measure_kernel(
     if damage > 0.0:
         loads = damaged_loads(loads, dfm.d[0], damage)
     wp.atomic_add(energy, 0, wp.float64(beam_elastic_energy(loads, dfm)))
-    beam_stress_out[b] = beam_stress(loads, beam_area[b], beam_rest_length[b])
+    beam_stress_out[b] = bond_stress(loads, beam_area[b], beam_rest_length[b], bond_moment_factor)
 
 
 def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
@@ -406,6 +417,7 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
             model.beam_shear_strength,
             model.beam_softening_limit,
             float(model.material.bond_friction),
+            float(model.material.bond_moment_factor),
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,
@@ -448,6 +460,7 @@ def launch_beam_measure(model, state, energy, stress):
             state.block_orientation,
             state.beam_intact,
             state.beam_damage,
+            float(model.material.bond_moment_factor),
         ],
         outputs=[energy, stress],
         device=model.device,

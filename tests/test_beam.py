@@ -190,3 +190,29 @@ def test_compression_raises_the_shear_strength_by_the_bond_friction(device):
             u[j, 0] = 1.03 * model.material.shear_strength / per_m
             _, _, state = _loads(model, u, q)
             assert state.beam_intact.numpy()[0] == 1
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_moment_factor_scales_the_bending_stress_of_the_strength(device):
+    """Check that under pure relative rotation (bending, no stretch) the bond's tensile stress is
+    bond_moment_factor times the full edge stress, and that the beam breaks where that reaches sigma_t."""
+    angle = 1.0e-6  # a bending stress far below the strength
+    stresses = {}
+    for beta in (1.0, 0.5, 0.0):
+        model, i, j = _pair(device, bond_moment_factor=beta)
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+        q[j] = quat_axis_angle([1.0, 0.0, 0.0], angle)
+        _, _, state = _loads(model, np.zeros((2, 3)), q)
+        _, stress = beam_measures(model, state)
+        stresses[beta] = stress[0]
+    full = stresses[1.0][0]
+    assert full > 0.0
+    np.testing.assert_allclose(stresses[0.5][0], 0.5 * full, rtol=1e-5)
+    assert abs(stresses[0.0][0]) < 1e-6 * full  # no stretch: no axial stress
+    sigma_t = _pair(device)[0].material.tensile_strength
+    for beta, factor, intact in ((1.0, 0.97, 1), (1.0, 1.03, 0), (0.5, 1.03, 1), (0.5, 2.06, 0), (0.0, 10.0, 1)):
+        model, i, j = _pair(device, bond_moment_factor=beta)
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+        q[j] = quat_axis_angle([1.0, 0.0, 0.0], factor * angle * sigma_t / full)
+        _, _, state = _loads(model, np.zeros((2, 3)), q)
+        assert state.beam_intact.numpy()[0] == intact, (beta, factor)
