@@ -6,7 +6,8 @@ stiffness calibration (E_beam = E / 0.5178, beam Poisson 0.1439: the lattice's Y
 Poisson ratio are mesh-independent to a few percent), bonds taking the material's strengths, is
 crushed by the rig of ``granwarp.calibration.strength.crush_sphere`` (platens closing at 0.25 m/s,
 local damping 0.5, ``dt_safety`` 0.6), which runs past load drops until the largest fragment holds
-less than 75% of the grain (``split_fraction``). Each job is ``MESH:SEED:BOND_FRICTION`` (m, int, -);
+less than 75% of the grain (``split_fraction``). Each job is ``MESH:SEED:BOND_FRICTION[:MOMENT_FACTOR]``
+(m, int, -, -; the moment factor 1 unless given);
 the peak load is compared with Hiramatsu-Oka's 5386 N.
 
     python validation/crush_mesh.py --device cuda:0 0.0075:0:0.7 0.005:0:0.7 0.0035:0:0.7
@@ -40,7 +41,7 @@ def main():
     from granwarp.calibration.strength import crush_sphere, hiramatsu_oka_force
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("jobs", nargs="+", help="MESH:SEED:BOND_FRICTION, e.g. 0.0075:0:0.7")
+    parser.add_argument("jobs", nargs="+", help="MESH:SEED:BOND_FRICTION[:MOMENT_FACTOR], e.g. 0.0075:0:0.1:0")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--budget", type=float, default=float("inf"), help="start no job after this many seconds")
     args = parser.parse_args()
@@ -52,13 +53,14 @@ def main():
         if time.time() - start > args.budget:
             log(f"budget spent: {job} not run")
             continue
-        mesh, seed, friction = job.split(":")
-        material = dict(MATERIAL, bond_friction=float(friction))
+        mesh, seed, friction, *rest = job.split(":")
+        beta = float(rest[0]) if rest else 1.0
+        material = dict(MATERIAL, bond_friction=float(friction), bond_moment_factor=beta)
         t = time.time()
         r = crush_sphere(material, DIAMETER, float(mesh), seed=int(seed), device=args.device, dt_safety=0.6, split_fraction=0.75)
         k = np.linspace(0, len(r.force) - 1, min(len(r.force), 200)).astype(int)
         row = {
-            "mesh_size": float(mesh), "seed": int(seed), "bond_friction": float(friction), "device": args.device,
+            "mesh_size": float(mesh), "seed": int(seed), "bond_friction": float(friction), "bond_moment_factor": beta, "device": args.device,
             "peak_force": r.peak_force, "hiramatsu_oka_ratio": r.peak_force / target, "travel_at_peak_mm": r.peak_displacement * 1e3,
             "stopped": r.stopped, "broken_fraction": r.broken_fraction, "steps": r.steps, "wall_seconds": time.time() - t,
             "balance_error_range": [float(np.nanmin(r.energy["balance_error"])), float(np.nanmax(r.energy["balance_error"]))],
