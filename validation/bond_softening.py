@@ -68,14 +68,15 @@ def kappa_table():
     return out
 
 
-def direct_tension(mesh_size, fracture_energy, pull=PULL, max_opening=None):
-    """Pull the cube apart; return the stress-opening curve and the peak (Pa), energies (J)."""
+def direct_tension(mesh_size, fracture_energy, pull=PULL, max_opening=None, material=None):
+    """Pull the cube apart; return the stress-opening curve and the peak (Pa), energies (J).
+    ``material``: further :class:`granwarp.builder.Material` fields (the default material otherwise)."""
     from granwarp.builder import Material, ModelBuilder
     from granwarp.calibration.stiffness import mesh_box
     from granwarp.solver import Solver
 
     mesh = mesh_box(SIDE, mesh_size)
-    b = ModelBuilder(Material(fracture_energy=fracture_energy), gravity=(0.0, 0.0, 0.0))
+    b = ModelBuilder(Material(fracture_energy=fracture_energy, **(material or {})), gravity=(0.0, 0.0, 0.0))
     b.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), int))
     model = b.finalize("cpu")
     z = mesh.points[mesh.tets][:, :, 2]
