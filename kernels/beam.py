@@ -176,12 +176,6 @@ def bond_stress(loads: BeamEndLoads, area: float, length: float, moment_factor: 
 
 
 @wp.func
-def beam_stress(loads: BeamEndLoads, area: float, length: float):
-    """:func:`bond_stress` with the moments' full edge stress (``beta = 1``)."""
-    return bond_stress(loads, area, length, 1.0)
-
-
-@wp.func
 def beam_elastic_energy(loads: BeamEndLoads, dfm: BeamDeformation):
     """``0.5 d^T K d`` (J) from the loads of the deformation."""
     return 0.5 * (

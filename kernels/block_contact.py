@@ -317,12 +317,12 @@ def make_block_contact_kernel(law: int):
             # W = kn V d / 2, d = smax(d_v, V / A_ref) (d_v: the vertex depth; not for a pair that started
             # overlapping, whose V counts from its first overlap: d_v = 0 and no vertex push)
             vertex_depth = ov.depth
+            push_scale = normal_stiffness
             if base > 0.0:
                 vertex_depth = 0.0
+                push_scale = 0.0
             law_w = overlap_spring(volume, vertex_depth, a_ref)
-            g = normal_stiffness * law_w[1]
-            if base > 0.0:
-                g = 0.0
+            g = push_scale * law_w[1]
             # the spring: the overlap's wrench times dW/dV plus the vertices' pushes dW/dd_v; the contact
             # normal is the direction of their sum (the dashpot acts along it, the tangential spring across it)
             f_e, tau_i, tau_j = overlap_wrench(ov, normal_stiffness * law_w[0], x_i, x_j)

@@ -209,7 +209,7 @@ def test_moment_factor_scales_the_bending_stress_of_the_strength(device):
     assert full > 0.0
     np.testing.assert_allclose(stresses[0.5][0], 0.5 * full, rtol=1e-5)
     assert abs(stresses[0.0][0]) < 1e-6 * full  # no stretch: no axial stress
-    sigma_t = _pair(device)[0].material.tensile_strength
+    sigma_t = Material().tensile_strength
     for beta, factor, intact in ((1.0, 0.97, 1), (1.0, 1.03, 0), (0.5, 1.03, 1), (0.5, 2.06, 0), (0.0, 10.0, 1)):
         model, i, j = _pair(device, bond_moment_factor=beta)
         q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))

@@ -214,7 +214,7 @@ def brittle_beam_forces_kernel(
     kbend = beam_bending_stiffness[b]
     phi = beam_shear_factor[b]
     elastic = kb.beam_local_loads(dfm.d, dfm.theta_i, dfm.theta_j, L, ka, kt, kbend, phi)
-    stress = kb.beam_stress(elastic, beam_area[b], L)
+    stress = kb.bond_stress(elastic, beam_area[b], L, 1.0)  # the full moments, as before the factor
     if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
         beam_intact_out[b] = 0
         wp.atomic_add(energy_broken, 0, wp.float64(kb.beam_elastic_energy(elastic, dfm)))
