@@ -232,7 +232,7 @@ class ModelBuilder:
         if mat.weibull_modulus is not None and not mat.unbreakable:
             factor = weibull_strength_factors(len(i), mat.weibull_modulus, self.strength_seed)
             tensile, shear = tensile * factor, shear * factor
-        kappa_f, clamped = softening_limit(None if mat.unbreakable else mat.fracture_energy, E, tensile, length)
+        kappa_f, clamped = softening_limit(None if mat.unbreakable or not mat.fracture_energy else mat.fracture_energy, E, tensile, length)
         if clamped:
             worst = float(np.max(tensile**2 * length / (2.0 * E)))
             warnings.warn(

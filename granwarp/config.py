@@ -72,7 +72,8 @@ class MaterialConfig(Material):
 
     calibrated: bool = setting(
         False, boolean, "",
-        "true: beam parameters left unset come from the calibration cache or granwarp/calibrations.json",
+        "true: beam parameters left unset come from the calibration cache or granwarp/calibrations.json "
+        "(false: the built-in lattice's stiffness and the material's strengths)",
     )
 
 

@@ -12,6 +12,8 @@ import numpy as np
 
 from . import checks as ck
 from .checks import setting
+from .errors import ConfigError
+from .lattice import LATTICE_KAPPA, LATTICE_STIFFNESS, lattice_beam_stiffness
 
 #: the normal contact laws (``material.contact_law``); ``Model.contact_law`` is the index here
 CONTACT_LAWS = ("common_plane", "overlap_volume")
@@ -22,8 +24,9 @@ class Material:
     """Bonded-block material (SI). Defaults are a plain concrete.
 
     ``beam_young``, ``beam_poisson``, ``beam_tensile_strength`` and ``beam_shear_strength`` are the
-    beams' own parameters from a calibration (``granwarp calibrate``, :mod:`granwarp.calibration`);
-    None: the beams use ``young``, ``poisson`` and the strengths directly.
+    beams' own parameters (given, or from ``granwarp calibrate``, :mod:`granwarp.calibration`).
+    Unset, the beams' stiffness is the built-in elastic lattice's (:mod:`granwarp.lattice`: the mesh
+    then has the material's E and nu) and their strengths are the material's.
     """
 
     density: float = setting(2400.0, ck.positive, "kg/m^3", "density of the grains' solid")
@@ -43,24 +46,29 @@ class Material:
         None, ck.optional(ck.non_negative), "", "tangential over normal contact stiffness ks/kn; unset: 1 / (2 (1 + poisson))"
     )
     contact_law: str = setting(
-        "common_plane", ck.choice(*CONTACT_LAWS), "",
+        "overlap_volume", ck.choice(*CONTACT_LAWS), "",
         "normal contact law: common_plane (kn A d on the common plane) or overlap_volume "
         "(the potential kn V d / 2 of the overlap volume V and the depth d of the vertices inside: conserves energy)",
     )
     beam_damping: float = setting(0.05, ck.below_one, "", "damping ratio of each beam's axial mode (stiffness-proportional)")
     shear_coefficient: float = setting(0.9, ck.positive, "", "Timoshenko shear coefficient kappa of the circular beam section")
     unbreakable: bool = setting(False, ck.boolean, "", "true: no beam ever breaks")
-    beam_young: float | None = setting(None, ck.optional(ck.positive), "Pa", "Young's modulus of the beams (from a calibration)")
+    beam_young: float | None = setting(
+        None, ck.optional(ck.positive), "Pa",
+        "Young's modulus of the beams; unset: the built-in elastic lattice's, so that the mesh has the material's E "
+        "(granwarp/lattice.py; or a calibration)",
+    )
     beam_poisson: float | None = setting(
         None, ck.optional(ck.beam_poisson), "",
-        "beam shear parameter: G_beam = beam_young / (2 (1 + beam_poisson)); a lattice parameter that may exceed 0.5",
+        "beam shear parameter: G_beam = beam_young / (2 (1 + beam_poisson)); a lattice parameter that may exceed 0.5; "
+        "unset: the built-in elastic lattice's, so that the mesh has the material's nu",
     )
     beam_tensile_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "tensile strength of the beams (from a calibration)")
     beam_shear_strength: float | None = setting(None, ck.optional(ck.positive), "Pa", "shear strength of the beams (from a calibration)")
     fracture_energy: float | None = setting(
-        None, ck.optional(ck.positive), "J/m^2",
+        100.0, ck.optional(ck.non_negative), "J/m^2",
         "fracture energy G_f of the bonds: past its strength a beam softens linearly to zero stress at the opening "
-        "2 G_f / tensile strength (crack band: the energy per crack area is G_f at any mesh size); unset: brittle bonds",
+        "2 G_f / tensile strength (crack band: the energy per crack area is G_f at any mesh size); 0: brittle bonds",
     )
     bond_friction: float = setting(
         0.0, ck.non_negative, "",
@@ -81,6 +89,18 @@ class Material:
     def validate(self, prefix="material"):
         """Raise ConfigError naming the first invalid field."""
         ck.check_fields(self, prefix)
+        if self.beam_young is None or self.beam_poisson is None:
+            lo, hi = LATTICE_STIFFNESS[0][0], LATTICE_STIFFNESS[-1][0]
+            if not lo <= self.poisson <= hi:
+                raise ConfigError(
+                    f"{prefix}.poisson = {self.poisson:g} is outside what the tet lattice reaches ({lo:g} to {hi:g}): "
+                    f"set it inside, or give {prefix}.beam_young and {prefix}.beam_poisson"
+                )
+            if self.shear_coefficient != LATTICE_KAPPA:
+                raise ConfigError(
+                    f"{prefix}.shear_coefficient = {self.shear_coefficient:g} needs the beams' own {prefix}.beam_young and "
+                    f"{prefix}.beam_poisson (granwarp calibrate): the built-in lattice table is for {LATTICE_KAPPA:g}"
+                )
 
     @property
     def shear_modulus(self) -> float:
@@ -88,14 +108,23 @@ class Material:
 
     @property
     def beam_modulus(self) -> float:
-        """Young's modulus of the beams (Pa): ``beam_young`` when calibrated, else ``young``."""
-        return self.young if self.beam_young is None else self.beam_young
+        """Young's modulus of the beams (Pa): ``beam_young``, else the elastic lattice's
+        (:func:`granwarp.lattice.lattice_beam_stiffness`: the mesh then has the material's E)."""
+        return self._lattice()[0] if self.beam_young is None else self.beam_young
+
+    @property
+    def beam_poisson_ratio(self) -> float:
+        """The beams' Poisson parameter: ``beam_poisson``, else the elastic lattice's (the mesh then
+        has the material's nu)."""
+        return self._lattice()[1] if self.beam_poisson is None else self.beam_poisson
 
     @property
     def beam_shear_modulus(self) -> float:
-        """Shear modulus of the beams (Pa) from :attr:`beam_modulus` and ``beam_poisson`` (else ``poisson``)."""
-        nu = self.poisson if self.beam_poisson is None else self.beam_poisson
-        return self.beam_modulus / (2.0 * (1.0 + nu))
+        """Shear modulus of the beams (Pa) from :attr:`beam_modulus` and :attr:`beam_poisson_ratio`."""
+        return self.beam_modulus / (2.0 * (1.0 + self.beam_poisson_ratio))
+
+    def _lattice(self) -> tuple[float, float]:
+        return lattice_beam_stiffness(self.young, self.poisson)
 
 
 #: the names of the material parameters, in declaration order

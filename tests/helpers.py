@@ -67,11 +67,11 @@ def momenta(model, state):
     L = (m[:, None] * np.cross(x, v)).sum(0) + spin.sum(0)
     return p, L
 
-#: one coarse grain (50 blocks) landing on a floor at 1 m/s: 8 steps, frames at the start and the end
+#: one coarse grain (50 blocks) landing on a floor at 1 m/s: 16 steps, frames at the start and the end
 TINY_RUN = """
 [simulation]
 duration = 4.0e-7
-dt = 5.0e-8
+dt = 2.5e-8
 [grains]
 diameter = 0.02
 mesh_size = 0.008

@@ -10,8 +10,9 @@ from granwarp.kernels.beam import launch_beam_forces
 
 
 def _pair(device, **material):
+    """Two tets joined by one beam, undamped; brittle bonds (fracture_energy 0) unless ``material`` says otherwise."""
     points, tets = bipyramid()
-    b = ModelBuilder(Material(beam_damping=0.0, **material), gravity=(0.0, 0.0, 0.0))
+    b = ModelBuilder(Material(beam_damping=0.0, **{"fracture_energy": 0.0, **material}), gravity=(0.0, 0.0, 0.0))
     b.add_grains(points, tets, np.zeros(2, int))
     model = b.finalize(device)
     i, j = model.host["beam_blocks"][0]
@@ -32,7 +33,7 @@ def _section(model):
     A = model.host["beam_area"][0]
     L = model.host["beam_rest_length"][0]
     I = A * A / (4 * np.pi)
-    return mat.young, mat.shear_modulus, mat.shear_coefficient, A, L, I
+    return mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient, A, L, I
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -108,7 +109,7 @@ def test_rigid_rotation_gives_zero_load(device):
         shift = rng.standard_normal(3) * 1e-3
         u = (x0 - pivot) @ R.T + pivot + shift - x0
         f, t, _ = _loads(model, u, np.tile(qr, (2, 1)))
-        scale = model.host["beam_area"][0] * model.material.young * 1e-6  # load of a 1e-6 strain
+        scale = model.host["beam_area"][0] * model.material.beam_modulus * 1e-6  # load of a 1e-6 strain
         np.testing.assert_allclose(f, 0.0, atol=scale)
         np.testing.assert_allclose(t, 0.0, atol=scale * model.host["beam_rest_length"][0])
 

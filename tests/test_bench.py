@@ -62,7 +62,9 @@ def test_bench_resumes_a_crush_from_its_checkpoint(tmp_path, capsys):
     cfg = tmp_path / "crush.toml"
     cfg.write_text(CRUSH)
     weak = ["material.unbreakable=false", "material.tensile_strength=1e5", "material.shear_strength=3e5",
-            "plate.velocity=0.5", "plate.stop_force=1e6", "plate.stop_displacement=1.5e-3"]
+            "plate.velocity=0.5", "plate.stop_force=1e6", "plate.stop_displacement=1.5e-3",
+            # brittle bonds under the common plane: beams break within the travel, at its step (the bench reads any law)
+            "material.fracture_energy=0", "material.contact_law=common_plane"]
     sets = [arg for s in weak for arg in ("--set", s)]
     assert cli_main(["run", str(cfg), "--out", str(tmp_path / "run"), "--quiet", *sets]) == 0
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())

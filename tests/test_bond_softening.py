@@ -68,7 +68,7 @@ def _pull(model, j, sign, openings, state=None):
 def _law(model, d):
     """The crack-band law: axial force (N) at the openings ``d`` (m) of a beam with G_f = G_F."""
     mat = model.material
-    E, st = mat.young, mat.tensile_strength
+    E, st = mat.beam_modulus, mat.tensile_strength
     A = float(model.host["beam_area"][0])
     L = float(model.host["beam_rest_length"][0])
     d0, df = st * L / E, 2.0 * G_F / st
@@ -86,8 +86,8 @@ def test_pulled_bond_softens_linearly_and_dissipates_its_fracture_energy(device,
     mat = model.material
     A = float(model.host["beam_area"][0])
     L = float(model.host["beam_rest_length"][0])
-    d0, df = mat.tensile_strength * L / mat.young, 2.0 * G_F / mat.tensile_strength
-    assert float(model.host["beam_softening_limit"][0]) == pytest.approx(2.0 * G_F * mat.young / (mat.tensile_strength**2 * L))
+    d0, df = mat.tensile_strength * L / mat.beam_modulus, 2.0 * G_F / mat.tensile_strength
+    assert float(model.host["beam_softening_limit"][0]) == pytest.approx(2.0 * G_F * mat.beam_modulus / (mat.tensile_strength**2 * L))
     d = np.concatenate([np.linspace(0.0, d0, 40, endpoint=False), np.linspace(d0, 1.02 * df, 2000)])
     force, broken, elastic, state = _pull(model, j, sign, d)
     peak = mat.tensile_strength * A
@@ -111,8 +111,8 @@ def test_damaged_bond_unloads_on_the_secant_and_closes_in_compression(device):
     mat = model.material
     A = float(model.host["beam_area"][0])
     L = float(model.host["beam_rest_length"][0])
-    ka = mat.young * A / L
-    d0 = mat.tensile_strength * L / mat.young  # kappa = 2 here: D = 1 - (kappa_f - 2) / (2 (kappa_f - 1)), about 0.5
+    ka = mat.beam_modulus * A / L
+    d0 = mat.tensile_strength * L / mat.beam_modulus  # kappa = 2 here: D = 1 - (kappa_f - 2) / (2 (kappa_f - 1)), about 0.5
     up = np.linspace(0.0, 2.0 * d0, 400)
     force, broken, _, state = _pull(model, j, sign, up)
     damage = float(state.beam_damage.numpy()[0])
@@ -152,11 +152,12 @@ def test_builder_warns_once_for_snap_back_beams():
     assert model.beam_softening_limit.numpy()[0] == 1.0
 
 
-def test_refuse_a_non_positive_fracture_energy_or_weibull_modulus():
-    """Refuse fracture_energy <= 0 and weibull_modulus <= 0 with one line naming the key."""
-    for key in ("fracture_energy", "weibull_modulus"):
-        with pytest.raises(ConfigError, match=f"material.{key} must be positive"):
-            Material(**{key: -1.0}).validate()
+def test_refuse_a_negative_fracture_energy_or_a_non_positive_weibull_modulus():
+    """Refuse fracture_energy < 0 (0 is brittle) and weibull_modulus <= 0 with one line naming the key."""
+    with pytest.raises(ConfigError, match="material.fracture_energy must be >= 0"):
+        Material(fracture_energy=-1.0).validate()
+    with pytest.raises(ConfigError, match="material.weibull_modulus must be positive"):
+        Material(weibull_modulus=-1.0).validate()
 
 
 # --------------------------------------------------------------------------- the brittle path, frozen
@@ -254,6 +255,12 @@ def _brittle_launch(model, state_in, state_out, dt=0.0):
     )
 
 
+#: the impact's contact law: its fixed step of 5e-8 s is the common plane's (the bonds are under test)
+IMPACT = {"contact_law": "common_plane"}
+#: brittle bonds (fracture_energy 0) in the impact
+BRITTLE = Material(**IMPACT, fracture_energy=0.0)
+
+
 def _impact(device, material, steps=300, ping_pong=False):
     """A coarse 4 cm sphere (10 mm tets) arriving at 20 m/s on a floor it touches: the state after
     ``steps`` steps of 5e-8 s (some beams break); ``ping_pong``: each step into the other of two
@@ -275,17 +282,17 @@ def _impact(device, material, steps=300, ping_pong=False):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_unset_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatch):
-    """Check that without fracture_energy (and with one so small that every beam snaps back to
+def test_zero_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatch):
+    """Check that with fracture_energy 0 (and with one so small that every beam snaps back to
     brittle) an impact that breaks beams gives every state array bit-identical to the beam kernel as
     it was before softening (on CUDA to its run-to-run round-off, tests/helpers.py)."""
-    model, state = _impact(device, Material())
+    model, state = _impact(device, BRITTLE)
     broken = model.beam_count - int(state.beam_intact.numpy().sum())
     assert 0 < broken < model.beam_count
     with pytest.warns(UserWarning, match="snap back"):
-        _, tiny = _impact(device, Material(fracture_energy=1.0e-6))
+        _, tiny = _impact(device, Material(**IMPACT, fracture_energy=1.0e-6))
     monkeypatch.setattr("granwarp.solver.launch_beam_forces", _brittle_launch)
-    _, reference = _impact(device, Material())
+    _, reference = _impact(device, BRITTLE)
     names = [name for name in state.array_names if name != "beam_damage"]
     assert_states_match(state, reference, names, device)
     assert_states_match(tiny, reference, names, device)
@@ -296,8 +303,8 @@ def test_unset_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatc
 def test_softening_impact_damages_before_it_breaks(device):
     """Check that with fracture_energy the same impact leaves beams part-damaged (0 < D < 1), breaks
     fewer than the brittle bonds do, and that damage and breakage agree (D = 1 exactly on the broken)."""
-    _, brittle = _impact(device, Material())
-    _, soft = _impact(device, Material(fracture_energy=G_F))
+    _, brittle = _impact(device, BRITTLE)
+    _, soft = _impact(device, Material(**IMPACT, fracture_energy=G_F))
     damage = soft.beam_damage.numpy()
     intact = soft.beam_intact.numpy()
     assert np.all(damage[intact == 0] == 1.0) and np.all(damage[intact == 1] < 1.0)
@@ -310,8 +317,8 @@ def test_softening_steps_into_another_state_as_in_place(device):
     """Check that stepping from one State into another (the damage carried over) ends where stepping
     in place does, bit for bit (the load accumulators aside: they stay in the step's input State; on
     CUDA to its run-to-run round-off, tests/helpers.py)."""
-    _, here = _impact(device, Material(fracture_energy=G_F))
-    _, there = _impact(device, Material(fracture_energy=G_F), ping_pong=True)
+    _, here = _impact(device, Material(**IMPACT, fracture_energy=G_F))
+    _, there = _impact(device, Material(**IMPACT, fracture_energy=G_F), ping_pong=True)
     assert np.count_nonzero(here.beam_damage.numpy()) > 0
     names = [name for name in here.array_names if name not in ("block_force", "block_torque", "wall_force", "measure_force")]
     assert_states_match(here, there, names, device)

@@ -58,7 +58,7 @@ def test_operator_is_the_linearized_beam_kernel(device):
     # the kernel's rotation is the float32 quaternion: use exactly that rotation vector
     R = quat_to_matrix(state.block_orientation.numpy().astype(float))
     rotvec = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    op = StiffnessOperator(lattice_from_mesh(mesh), mat.young, mat.shear_modulus, mat.shear_coefficient)
+    op = StiffnessOperator(lattice_from_mesh(mesh), mat.beam_modulus, mat.beam_shear_modulus, mat.shear_coefficient)
     k = op.apply(np.concatenate([u, rotvec], axis=1).reshape(-1)).reshape(n, 6)
     # linearization error ~ rotation (2e-5) and float32 chords (~1e-6 of a 5 mm beam over a 1e-7
     # stretch: 1e-4 of the force): 1e-3 of the largest load
@@ -123,11 +123,11 @@ def test_beam_parameters_replace_the_material_ones(device):
     points, tets = bipyramid()
 
     def model(**kw):
-        b = ModelBuilder(Material(**kw), gravity=(0.0, 0.0, 0.0))
+        b = ModelBuilder(Material(contact_law="common_plane", **kw), gravity=(0.0, 0.0, 0.0))
         b.add_grains(points, tets, np.zeros(2, int))
         return b.finalize(device)
 
-    plain = model()
+    plain = model(beam_young=30.0e9, beam_poisson=0.2)  # the material's own E and nu
     cal = model(beam_young=60.0e9, beam_poisson=1.0, beam_tensile_strength=7.0e6, beam_shear_strength=8.0e6)
     np.testing.assert_allclose(cal.beam_axial_stiffness.numpy(), 2.0 * plain.beam_axial_stiffness.numpy(), rtol=1e-6)
     # G = 60e9 / 4 = 15e9 against 30e9 / 2.4 = 12.5e9
@@ -180,7 +180,9 @@ def test_shipped_calibration_serves_an_empty_cache(cache):
     entries = json.loads(PACKAGED_CALIBRATIONS.read_text())["entries"]
     strength = next(e for e in entries if e["kind"] == "strength" and e["params"]["mesh_size"] == 0.01)
     stiffness = next(e for e in entries if e["kind"] == "stiffness" and e["params"]["mesh_size"] == 0.01)
-    cfg = validate({"simulation": {"duration": 1e-4}, "material": {"calibrated": True}, "grains": {"mesh_size": 0.01, "centers": [[0, 0, 0.03]]}})
+    # the shipped strength calibrations are of brittle bonds under the common plane
+    material = {"calibrated": True, "contact_law": "common_plane", "fracture_energy": 0.0}
+    cfg = validate({"simulation": {"duration": 1e-4}, "material": material, "grains": {"mesh_size": 0.01, "centers": [[0, 0, 0.03]]}})
     model = build_model(cfg, "cpu")
     assert not list(cache.glob("calibration_*.json"))  # nothing computed: all from the table
     assert model.material.beam_tensile_strength == strength["result"]["beam_tensile_strength"]

@@ -1,8 +1,8 @@
 """Checkpoints: an exact continuation, and clear refusals of files or configs that do not fit.
 
 The scene: two coarse 4 cm spheres (256 tets each) hitting head-on at 20 m/s with block contact on;
-in 400 steps of 5e-8 s about 180 of the 870 beams break, the contact list is rebuilt about 20 times
-and about 800 pairs touch at the end, so a continuation that lost any contact state would part from
+in 800 steps of 2.5e-8 s, with softening bonds (G_f 1 J/m^2), 283 of the 870 beams break, the contact
+list is rebuilt 5 times and 866 pairs touch at the end, so a continuation that lost any contact state would part from
 the uninterrupted run within a few steps.
 """
 
@@ -26,10 +26,12 @@ SCENE = """
 [simulation]
 device = "cpu"
 duration = 2.0e-5
-dt = 5.0e-8
+dt = 2.5e-8
 output_interval = 5.0e-6
 gravity = [0.0, 0.0, 0.0]
 seed = 2
+[material]
+fracture_energy = 1.0  # J/m^2: bonds that soften and break within the run
 [grains]
 diameter = 0.04
 mesh_size = 0.01
@@ -38,8 +40,8 @@ velocity = [[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0]]
 [output]
 frames = 4
 """
-STEPS = 400  # 2e-5 s / 5e-8 s
-EVERY = 100  # steps between history rows: several contact chunks each
+STEPS = 800  # 2e-5 s / 2.5e-8 s
+EVERY = 200  # steps between history rows: several contact chunks each
 
 
 def _config(tmp_path, text=SCENE):
@@ -172,8 +174,8 @@ def test_checkpoints_at_the_interval(tmp_path, monkeypatch):
     text = SCENE.replace("duration = 2.0e-5", "duration = 4.0e-6").replace("output_interval = 5.0e-6", "output_interval = 1.0e-6")
     text = text.replace("frames = 4", "frames = 0\ncheckpoint_interval = 1.4e-6")
     Simulation(load_config(_config(tmp_path, text)), out_dir=tmp_path / "run").run()
-    # 1.4e-6 s is 28 steps, rounded up to whole history intervals of 20 steps: every 40 steps; 80 at the end
-    assert written == [40, 80]
+    # 1.4e-6 s is 56 steps, rounded up to whole history intervals of 40 steps: every 80 steps; 160 at the end
+    assert written == [80, 160]
     assert (tmp_path / "run" / ck.CHECKPOINT_NAME).is_file()
 
 
@@ -211,7 +213,7 @@ def test_wall_clock_checkpoints_default_and_off(tmp_path, monkeypatch):
     text = SCENE.replace("duration = 2.0e-5", "duration = 4.0e-6").replace("output_interval = 5.0e-6", "output_interval = 1.0e-6")
     cfg = load_config(_config(tmp_path, text.replace("frames = 4", "frames = 0")), ["output.checkpoint_wall_interval=0"])
     Simulation(cfg, out_dir=tmp_path / "run").run()
-    assert written == [80]
+    assert written == [160]
     with pytest.raises(ConfigError, match="output.checkpoint_wall_interval must be >= 0"):
         load_config(_config(tmp_path), ["output.checkpoint_wall_interval=-1"])
 
@@ -226,7 +228,7 @@ def test_checkpoint_interval_must_be_positive(tmp_path):
 TINY = """
 [simulation]
 duration = 2.0e-7
-dt = 5.0e-8
+dt = 1.25e-8
 [grains]
 diameter = 0.02
 mesh_size = 0.008

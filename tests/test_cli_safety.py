@@ -114,7 +114,7 @@ def test_overwrite_leaves_no_stale_frames(run_dir, tmp_path, capsys):
     listed = sorted(name for _, name in pvd_entries(out))
     assert sorted(f"frames/{p.name}" for p in (out / "frames").glob("*.vtu")) == listed and len(listed) == 2
     assert not (out / "sieve_frame_0").exists()
-    assert read_history(out / "history.csv")["step"][-1] == 4  # 2e-7 s in 5e-8 s steps
+    assert read_history(out / "history.csv")["step"][-1] == 8  # 2e-7 s in 2.5e-8 s steps
 
 
 def test_overwrite_keeps_the_old_run_when_the_config_fails(run_dir, tmp_path, capsys):

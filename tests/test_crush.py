@@ -119,7 +119,7 @@ def test_plate_stops_at_stop_displacement(tmp_path):
     cfg = _config(
         tmp_path,
         CRUSH,
-        ["plate.stop_displacement=2.0e-4", "plate.velocity=0.5", "simulation.block_contact=false"],
+        ["plate.stop_displacement=2.0e-4", "plate.velocity=0.5", "simulation.block_contact=false", "plate.stop_force=1e7"],
     )
     sim = gw.Simulation(cfg)
     s = sim.run().summary
@@ -161,7 +161,7 @@ def test_bad_plate_ramp_time_is_refused(tmp_path):
 def test_rebuild_through_the_chunk_backup_matches_rebuild_through_copies(tmp_path):
     """Check that rebuilding the candidate list with the chunk backup as scratch (the Simulation's
     way, no per-slot copies) gives bit for bit the run that rebuilds through temporary copies."""
-    over = ["simulation.dt=6.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
+    over = ["simulation.dt=3.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
             "simulation.output_interval=3.0e-4", "material.unbreakable=false", "material.tensile_strength=2.0e5",
             "material.shear_strength=6.0e5"]
     import warp as wp
@@ -181,7 +181,7 @@ def test_rebuild_through_the_chunk_backup_matches_rebuild_through_copies(tmp_pat
 
         wp.clone = counting
         try:
-            sim.advance(1500)
+            sim.advance(3000)
         finally:
             wp.clone = clone
         clones.append(count[0])
@@ -260,7 +260,7 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     the checkpoint falls inside the plate's speed ramp."""
     from granwarp.simulation import resume_simulation
 
-    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5",
+    over = ["simulation.dt=3.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5",
             f"plate.ramp_time={ramp}"]
     cfg_a = _config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"])
     a = gw.Simulation(cfg_a, out_dir=tmp_path / "A")
@@ -270,7 +270,7 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
     gw.Simulation(cfg_b, out_dir=tmp_path / "B").run()
     b = resume_simulation(tmp_path / "B", overrides=["simulation.duration=1.2e-3"])
     sb = b.run().summary
-    assert sb["steps"] == sa["steps"] == 2000
+    assert sb["steps"] == sa["steps"] == 4000
     for name in a.state.array_names:
         np.testing.assert_array_equal(getattr(b.state, name).numpy(), getattr(a.state, name).numpy(), err_msg=name)
     ha, hb = gw.read_history(tmp_path / "A" / "history.csv"), gw.read_history(tmp_path / "B" / "history.csv")
@@ -287,7 +287,7 @@ def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
     from granwarp import checkpoint as ck
     from granwarp.simulation import resume_simulation
 
-    over = ["simulation.dt=6.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
+    over = ["simulation.dt=3.0e-7", "simulation.output_interval=1.2e-4", "plate.velocity=0.5", "plate.stop_force=1.0e5"]
     a = gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"]), out_dir=tmp_path / "A")
     a.run()
     gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=6.0e-4"]), out_dir=tmp_path / "B").run()

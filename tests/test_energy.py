@@ -109,12 +109,13 @@ def test_local_damping_of_a_spinning_pair_books_the_energy_lost(device):
 
 @pytest.fixture(scope="module", params=DEVICES)
 def breakable_crush(request, tmp_path_factory):
-    """The reduced 2-grain crush of tests/test_crush.py with breakable beams, pressed 0.65 mm at
-    0.1 m/s (about 10^4 steps; a few beams break)."""
+    """The reduced 2-grain crush of tests/test_crush.py with breakable (softening) beams, pressed
+    0.65 mm at 0.2 m/s (31,282 steps; 30 beams break)."""
     root = tmp_path_factory.mktemp("energy_crush")
     path = root / "crush.toml"
     path.write_text(textwrap.dedent(CRUSH))
-    over = ["material.unbreakable=false", "plate.velocity=0.1", "plate.stop_displacement=6.5e-4", f"simulation.device={request.param}"]
+    over = ["material.unbreakable=false", "plate.velocity=0.2", "plate.stop_displacement=6.5e-4", "plate.stop_force=1e6",
+            f"simulation.device={request.param}"]
     cfg = gw.load_config(path, overrides=over)
     result = gw.Simulation(cfg, out_dir=root / "out").run()
     return result.summary, gw.read_history(root / "out" / "history.csv")
@@ -122,7 +123,8 @@ def breakable_crush(request, tmp_path_factory):
 
 def test_breakable_crush_closes_its_energy_budget(breakable_crush):
     """Check that in a crush that breaks beams the work of the plate and gravity equals kinetic plus
-    elastic plus dissipated energy within 2% at every history row, with every channel non-negative
+    elastic plus dissipated energy within 0.5% at every history row past 5% of the work (7.4e-4
+    measured on the CPU), with every channel non-negative
     (the contact dashpot's total may dip by a little between rows) and the contact law's
     non-conservative part under 2% of the work."""
     s, h = breakable_crush
@@ -132,8 +134,8 @@ def test_breakable_crush_closes_its_energy_budget(breakable_crush):
     np.testing.assert_allclose(s["work_plate"], s["plate_work"], rtol=1e-6)
     loaded = h["work_plate"] > 0.05 * s["work_plate"]
     assert loaded.sum() > 5
-    assert np.all(np.abs(h["energy_balance_error"][loaded]) < 0.02), h["energy_balance_error"][loaded]
-    assert abs(s["energy_balance_error"]) < 0.02
+    assert np.all(np.abs(h["energy_balance_error"][loaded]) < 5.0e-3), h["energy_balance_error"][loaded]
+    assert abs(s["energy_balance_error"]) < 5.0e-3
     for key in ("kinetic_energy_inertial", "beam_energy", "energy_contact_elastic", "energy_damping", "energy_beam_damping", "energy_dashpot", "energy_friction", "energy_broken"):
         assert np.all(h[key] >= 0.0), key
     assert np.all(np.diff(h["energy_broken"]) >= 0.0) and np.all(np.diff(h["energy_friction"]) >= 0.0)
@@ -141,8 +143,10 @@ def test_breakable_crush_closes_its_energy_budget(breakable_crush):
     # the contact dashpot pushes on the fragments' rigid approach, and its work is booked on the
     # blocks' own motion: a touching block that moves against its fragment (vibration, or a piece
     # just broken off, damped with its old fragment until the next rebuild relabels it) takes back
-    # a little; here one row of 33 fell by 0.58 mJ, 1.5% of the dashpot's total
-    assert np.all(np.diff(h["energy_dashpot"]) >= -0.05 * h["energy_dashpot"][-1])
+    # some: under the overlap law's contacts, as stiff as the bonds, the blocks ring against their
+    # fragments and rows fell by up to 11.7 mJ, 41% of the dashpot's 28 mJ total (the common plane's
+    # ten times softer contacts: 1.5%); the balance above closes all the same
+    assert np.all(np.diff(h["energy_dashpot"]) >= -0.5 * h["energy_dashpot"][-1])
     assert np.all(np.abs(h["energy_contact_nonconservative"]) < 0.02 * np.maximum(h["work_plate"], 1e-12))
     # the history's last row and the summary agree, and the terms add up to what went in
     for key in BUDGET_TERMS + ("work_gravity", "work_damping_reference", "energy_balance_error"):

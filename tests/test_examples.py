@@ -1,6 +1,5 @@
-"""The shipped examples: every config validates, and the calibrated ones find their beam parameters
-in the calibration table that ships with granwarp (a clean checkout has no calibration cache)."""
-
+"""The shipped examples: every config validates and runs the default laws, with nothing to compute
+first (a clean checkout has no calibration cache)."""
 from pathlib import Path
 
 import pytest
@@ -18,16 +17,14 @@ def empty_cache(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
-def test_example_is_calibrated_from_the_shipped_table(path, empty_cache):
-    """Load each example and check that it runs calibrated (the default path) with every beam
-    parameter filled from the shipped table, none computed."""
+def test_example_runs_the_default_laws_without_a_calibration(path, empty_cache):
+    """Load each example and check that it runs the default laws (the lattice table's beams, the
+    material's strengths, softening bonds, the overlap-volume contact) with nothing computed."""
     cfg = load_config(path)
-    assert cfg.material.calibrated, f"{path.name}: material.calibrated should be true"
+    assert not cfg.material.calibrated, f"{path.name}: the examples run the default, uncalibrated beams"
     material, source = resolve_material(cfg)
-    assert source == {"stiffness": "granwarp/calibrations.json", "strength": "granwarp/calibrations.json"}
-    for name in ("beam_young", "beam_poisson", "beam_tensile_strength", "beam_shear_strength"):
-        assert getattr(material, name) is not None, name
-    # the calibrated lattice is stiffer and stronger than the macroscopic targets it reproduces
-    assert material.beam_young > material.young
-    assert material.beam_tensile_strength > material.tensile_strength
+    assert source == {"stiffness": "granwarp/lattice.py", "strength": "material"}
+    assert material.beam_young > material.young  # the lattice is softer than its beams
+    assert material.beam_tensile_strength is None and material.fracture_energy == 100.0
+    assert material.contact_law == "overlap_volume"
     assert not list(empty_cache.glob("calibration_*.json"))

@@ -17,7 +17,7 @@ LONG_RUN = """
 [simulation]
 device = "cpu"
 duration = 1.0
-dt = 5.0e-8
+dt = 2.5e-8
 output_interval = 2.0e-7
 [grains]
 diameter = 0.02
@@ -79,7 +79,7 @@ def test_signal_writes_checkpoint_and_exits_130(tmp_path, signum):
     assert not list(out.glob(".*.tmp")) and not list((out / "frames").glob(".*"))
 
     # the checkpoint continues: a few more steps, then a normal finish
-    stop = (step + 10) * 5.0e-8
+    stop = (step + 10) * 2.5e-8
     done = subprocess.run(
         [sys.executable, "-m", "granwarp.cli", "run", "--resume", str(out), "--quiet", "--set", f"simulation.duration={stop!r}"],
         check=False,

@@ -58,7 +58,7 @@ AT_REST = """
 [simulation]
 device = "cpu"
 duration = 2.0e-7
-dt = 5.0e-8
+dt = 2.5e-8
 gravity = [0.0, 0.0, 0.0]
 [grains]
 diameter = 0.02
@@ -76,7 +76,7 @@ def test_summary_json_is_strict(tmp_path):
     assert main(["run", str(config), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     summary = _strict_loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["energy_balance_error"] is None
-    assert summary["steps"] == 4
+    assert summary["steps"] == 8
 
 
 def test_calibration_cache_is_strict(tmp_path):

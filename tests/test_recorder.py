@@ -11,6 +11,8 @@ duration = 2.0e-6
 gravity = [0.0, 0.0, 0.0]
 [material]
 calibrated = true
+contact_law = "common_plane"  # the laws of the shipped strength calibrations
+fracture_energy = 0.0
 [grains]
 diameter = 0.04
 mesh_size = 0.01
@@ -50,3 +52,21 @@ def test_explicit_beam_parameters_are_recorded_as_given(tmp_path):
     summary = sim.run().summary
     assert summary["material_source"] == {"stiffness": "config", "strength": "material"}
     assert summary["material"]["beam_young"] == 5.0e10
+
+
+def test_default_beams_are_the_lattice_table_and_are_recorded(tmp_path):
+    """Run the default material; check the beams' stiffness comes from the built-in lattice table,
+    is written into config.toml, and that config.toml alone rebuilds the same material."""
+    from granwarp.lattice import lattice_beam_stiffness
+
+    path = tmp_path / "in.toml"
+    path.write_text(CALIBRATED.replace('calibrated = true\ncontact_law = "common_plane"  # the laws of the shipped strength calibrations\nfracture_energy = 0.0\n', ""))
+    cfg = load_config(path)
+    assert not cfg.material.calibrated
+    sim = Simulation(cfg, out_dir=tmp_path / "run")
+    summary = sim.run().summary
+    assert summary["material_source"] == {"stiffness": "granwarp/lattice.py", "strength": "material"}
+    assert (sim.model.material.beam_young, sim.model.material.beam_poisson) == lattice_beam_stiffness(30.0e9, 0.2)
+    again = load_config(tmp_path / "run" / "config.toml")
+    assert Simulation(again).model.material == sim.model.material
+

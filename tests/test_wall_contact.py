@@ -13,10 +13,11 @@ from granwarp.solver import Solver
 def corner_model(device):
     """A 1 cm sphere next to the corner of the floor and two side walls, thrown into the corner at
     (-0.3, -0.3, -0.05) m/s (mass scaling 1e4, so that 6000 steps last 33 ms): it strikes the three
-    walls, rebounds and leaves the side walls."""
+    walls, rebounds and leaves the side walls. Common-plane contact: its step (8 times the overlap
+    law's at the default stiffness) lets the 6000 steps reach the walls."""
     template = mesh_sphere(0.01, 0.005)
     points, tets, grain = instance_grains(template, [[0.0054, 0.0054, 0.0052]], [1.0], [[0.0, 0.0, 0.0, 1.0]])
-    b = ModelBuilder(Material(unbreakable=True), gravity=(0.0, 0.0, -9.81))
+    b = ModelBuilder(Material(unbreakable=True, contact_law="common_plane"), gravity=(0.0, 0.0, -9.81))
     b.mass_scaling = 1.0e4
     b.add_grains(points, tets, grain, velocity=[[-0.3, -0.3, -0.05]])
     b.add_wall(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), friction=0.3, name="floor")

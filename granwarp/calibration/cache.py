@@ -17,6 +17,7 @@ import warnings
 from pathlib import Path
 
 from ..errors import ConfigError, MeshError
+from ..lattice import lattice_beam_stiffness
 from ..material import Material, material_of
 from ..mesh import _gmsh_version, default_cache_dir
 from ..output import strict_json
@@ -49,6 +50,8 @@ def cache_file(kind: str, params: dict, cache_dir=None) -> tuple[Path, str]:
 #: the ``params`` of the cache key without the gmsh version (meshes of other gmsh versions differ in
 #: detail, not in statistics), the ``result`` and its ``source`` (command, device, gmsh version).
 PACKAGED_CALIBRATIONS = Path(__file__).resolve().parents[1] / "calibrations.json"
+#: the stiffness source of beams left unset in an uncalibrated material (the built-in lattice table)
+LATTICE_SOURCE = "granwarp/lattice.py"
 
 
 def _packaged_key(kind: str, params: dict) -> str:
@@ -125,7 +128,7 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     orientations used are stored with the result. The bond law's keys (``fracture_energy``,
     ``weibull_modulus``) join the key only when set, so the brittle calibrations keep their keys."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
-    mat.update({k: material[k] for k in _BOND_LAW_KEYS if material.get(k) is not None})
+    mat.update({k: material[k] for k in _BOND_LAW_KEYS if material.get(k)})  # 0 or unset: brittle, identical bonds
     # the crush loads the grain through its contacts: another contact law is another calibration
     # (the default law stays out of the key, so the shipped calibrations keep theirs)
     law = material.get("contact_law") or "common_plane"
@@ -151,8 +154,9 @@ def resolve_material(cfg) -> tuple[Material, dict]:
     With ``[material] calibrated = true`` the beam parameters left unset are filled from the
     calibration cache (:func:`lookup_with_source`); ConfigError when nothing is cached for this mesh
     and material. The second value maps ``"stiffness"`` and ``"strength"`` to ``"config"`` (given
-    in the configuration), a cache path, ``"granwarp/calibrations.json"`` or ``"material"`` (not
-    calibrated: the beams use the material's own values)."""
+    in the configuration), a cache path, ``"granwarp/calibrations.json"``, ``"granwarp/lattice.py"``
+    (not calibrated: the stiffness of the built-in elastic lattice) or ``"material"`` (not
+    calibrated: the beams take the material's strengths)."""
     material = material_of(cfg.material)
     source = {"stiffness": "material", "strength": "material"}
     if material.beam_young is not None and material.beam_poisson is not None:
@@ -160,6 +164,12 @@ def resolve_material(cfg) -> tuple[Material, dict]:
     if material.beam_tensile_strength is not None and material.beam_shear_strength is not None:
         source["strength"] = "config"
     if not cfg.material.calibrated:
+        if source["stiffness"] != "config":
+            material.validate()  # a Poisson ratio the lattice table covers
+            young, nu = lattice_beam_stiffness(material.young, material.poisson)
+            material.beam_young = young if material.beam_young is None else material.beam_young
+            material.beam_poisson = nu if material.beam_poisson is None else material.beam_poisson
+            source["stiffness"] = LATTICE_SOURCE
         return material, source
     h = cfg.grains.mesh_size
     hint = "run 'granwarp calibrate CONFIG' first (or give material.beam_young etc. explicitly)"
