@@ -42,6 +42,7 @@ __all__ = [
     "find_fragments",
     "fragment_labels",
     "grain_layers",
+    "bed_layers",
     "passes_sieve",
     "sieve",
     "t10",
@@ -411,6 +412,26 @@ def grain_layers(grain_centers, layers: int = 3, axis: int = 2) -> np.ndarray:
     if span <= 1e-12 * max(abs(lo), abs(hi), 1e-300):
         return np.zeros(g, dtype=np.int64)
     band = np.floor((h - lo) / span * nlayers).astype(np.int64)
+    return np.clip(band, 0, nlayers - 1)
+
+
+def bed_layers(heights, lower: float, upper: float, layers: int = 3) -> np.ndarray:
+    """Group fragments into ``layers`` equal bands of the bed's height as it lies, the way a
+    laboratory takes a crushed bed apart: the bands split ``[lower, upper]`` (m: the bed's lowest
+    and highest point after loading) into equal intervals, layer 0 at the bottom, and each fragment
+    goes to the band of its centroid's height ``heights`` (K,) m (clipped into the bed). The fines
+    that sifted down are counted where they lie, not with the grain they came from
+    (:func:`grain_layers`). A bed of zero height puts every fragment in layer 0.
+
+    Returns a (K,) int64 array."""
+    nlayers = int(layers)
+    h = np.asarray(heights, dtype=np.float64).reshape(-1)
+    span = float(upper) - float(lower)
+    if h.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    if not span > 1e-12 * max(abs(float(lower)), abs(float(upper)), 1e-300):
+        return np.zeros(h.shape[0], dtype=np.int64)
+    band = np.floor((h - float(lower)) / span * nlayers).astype(np.int64)
     return np.clip(band, 0, nlayers - 1)
 
 

@@ -43,6 +43,7 @@ RUN_FILES = (
     "frames.pvd",
     "fragments.csv",
     "sieve.csv",
+    "sieve_by_height.csv",
     "sieve.png",
     "load_displacement.png",
 )

@@ -1,10 +1,10 @@
-"""Post-processing of a run: who broke into what, and the size distribution by initial layer.
+"""Post-processing of a run: who broke into what, and the size distribution by layer.
 
 Three entry points glue :mod:`granwarp.fragments` (connected components over intact
 beams, fragment measures, sieving, writers) to the rest of granwarp:
 
 * :func:`analyze_fragments` works on plain arrays (block vertices, grains, beams) and
-  writes ``fragments.csv``, ``sieve.csv`` and ``sieve.png``;
+  writes ``fragments.csv``, ``sieve.csv``, ``sieve_by_height.csv`` and ``sieve.png``;
 * :func:`postprocess_run` does the same for a finished
   :class:`granwarp.simulation.Simulation` and also returns the per-block fragment
   labels (for a ``fragment`` cell field in the frames, see :func:`granwarp.fragments.fragment_labels`);
@@ -15,12 +15,16 @@ beams, fragment measures, sieving, writers) to the rest of granwarp:
 The initial layer of a grain (bottom, middle, top band of the initial grain centers)
 and the initial grain size d0 used for t10 always come from the *initial*
 configuration: the model's rest state for a simulation, frame 0 for a saved run.
+``sieve_by_height.csv`` (and the summary's ``*_height_layer*`` keys) sieve the same fragments in
+equal bands of the bed's height as it lies after loading, the layers a laboratory takes apart
+(:func:`granwarp.fragments.bed_layers`): there the fines that sifted down count where they lie.
 
 See ``docs/fragments.md`` for the sieve rule and the columns of the outputs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +33,7 @@ from .errors import ConfigError, GranwarpError
 from .fragments import (
     DEFAULT_APERTURES_MM,
     SIEVE_RULES,
+    bed_layers,
     find_fragments,
     fragment_labels,
     grain_layers,
@@ -55,7 +60,7 @@ __all__ = [
 ]
 
 #: Files written by :func:`analyze_fragments` (and so by the other entry points).
-OUTPUT_FILES = ("fragments.csv", "sieve.csv", "sieve.png")
+OUTPUT_FILES = ("fragments.csv", "sieve.csv", "sieve_by_height.csv", "sieve.png")
 
 
 # ----------------------------------------------------------------------------------
@@ -177,13 +182,22 @@ def _analyze(
     d0_arg = d0 if np.isfinite(d0) else None
     result = sieve(frags, apertures, layers=nlayers, rule=rule, d0=d0_arg)
 
+    # the same fragments in bands of the bed's height as it lies (the laboratory's layers)
+    z = verts[..., 2]
+    in_bed = bed_layers(frags.centroid[:, 2], z.min(), z.max(), nlayers) if len(verts) else np.zeros(0, np.int64)
+    by_height = dataclasses.replace(frags, layer=in_bed)
+    result_height = sieve(by_height, apertures, layers=nlayers, rule=rule, d0=d0_arg)
+
     summary = sieve_summary(result, frags, d0_arg)
-    # t10 per initial layer: percent of that layer's mass passing d0/10.
-    if d0_arg is not None:
-        per_layer = sieve(frags, [d0 / 10.0], layers=nlayers, rule=rule).percent_passing_layer[:, 0]
-        t10_layer = [float(x) if np.isfinite(x) else None for x in per_layer]
-    else:
-        t10_layer = [None] * nlayers
+
+    def t10_per_layer(fragments):
+        """Percent of each layer's mass passing d0/10 (None where unknown)."""
+        if d0_arg is None:
+            return [None] * nlayers
+        per_layer = sieve(fragments, [d0 / 10.0], layers=nlayers, rule=rule).percent_passing_layer[:, 0]
+        return [float(x) if np.isfinite(x) else None for x in per_layer]
+
+    t10_layer = t10_per_layer(frags)
     pieces = np.zeros(0, dtype=np.int64)
     if len(grain):
         pairs = np.unique(grain * max(frags.count, 1) + frags.fragment_block)
@@ -199,6 +213,8 @@ def _analyze(
             "sieve_layer_mass": [float(x) for x in result.layer_mass],
             "t10_d0": d0_arg,
             "t10_by_layer": t10_layer,
+            "sieve_height_layer_mass": [float(x) for x in result_height.layer_mass],
+            "t10_by_height_layer": t10_per_layer(by_height),
         }
     )
     if out_dir is not None:
@@ -206,6 +222,7 @@ def _analyze(
         out.mkdir(parents=True, exist_ok=True)
         write_fragments_csv(out / "fragments.csv", frags)
         write_sieve_csv(out / "sieve.csv", result)
+        write_sieve_csv(out / "sieve_by_height.csv", result_height)
         if have_matplotlib():
             plot_sieve(out / "sieve.png", result)
     return summary, frags

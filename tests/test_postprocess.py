@@ -156,6 +156,33 @@ def test_analyze_fragments_sieves_the_halves(tmp_path):
     assert (tmp_path / "sieve.png").stat().st_size > 1000
 
 
+def test_bed_layers_sieve_the_fragments_where_they_lie(tmp_path):
+    """Check that the height layers of the bed after loading hold grain 1's halves at the bottom and
+    grain 0 on top (it started on top of grain 0), in sieve_by_height.csv and the summary."""
+    verts, grain, beams, intact = two_boxes()
+    s = analyze_fragments(
+        moved(verts, grain), grain, grain_centers(verts, grain), DENSITY, beams, intact,
+        tmp_path, layers=2, apertures_mm=APERTURES, d0=0.030,
+    )
+    assert s["sieve_height_layer_mass"] == pytest.approx([DENSITY * 6e-6, DENSITY * 6e-6])
+    sv = np.genfromtxt(tmp_path / "sieve_by_height.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(sv["percent_passing"], np.genfromtxt(tmp_path / "sieve.csv", delimiter=",", names=True)["percent_passing"])
+    # by height the layers swap: the cut halves (grain 1) lie in the bottom band now
+    np.testing.assert_allclose(sv["percent_passing_layer_0"], [0, 100, 100])
+    np.testing.assert_allclose(sv["percent_passing_layer_1"], [0, 0, 100])
+
+
+def test_bed_layers_bands_and_a_flat_bed():
+    """Check the bands of bed_layers (bottom 0, the top point in the top band, clipped) and that a
+    bed of no height puts everything in layer 0."""
+    from granwarp.fragments import bed_layers
+
+    np.testing.assert_array_equal(bed_layers([0.0, 0.29, 0.31, 0.99, 1.0, 1.2, -0.1], 0.0, 1.0, 3), [0, 0, 0, 2, 2, 2, 0])
+    np.testing.assert_array_equal(bed_layers([0.34, 0.5], 0.0, 1.0, 3), [1, 1])
+    np.testing.assert_array_equal(bed_layers([0.5, 0.5], 0.5, 0.5, 3), [0, 0])
+    assert bed_layers([], 0.0, 1.0).shape == (0,)
+
+
 def test_d0_defaults_to_largest_grain_size(tmp_path):
     """Check that d0 defaults to the largest grain's L and that grain_size measures each grain."""
     verts, grain, beams, intact = two_boxes()
