@@ -142,6 +142,11 @@ class PackingConfig:
     restitution: float = setting(0.3, restitution, "", "restitution of the deposit's spheres")
     settle_energy: float = setting(1.0e-4, positive, "", "kinetic energy per potential energy scale below which the deposit is at rest")
     max_time: float = setting(5.0, positive, "s", "longest simulated deposit time")
+    order: str = setting(
+        "lattice", choice("lattice", "sequential"), "",
+        "lattice: all grains fall at once from a loose lattice; sequential: one by one from random points above the bed, "
+        "as Liu et al. (2019) added theirs",
+    )
 
 
 @dataclass(kw_only=True)

@@ -49,6 +49,10 @@ def assign_diameters(diameters, count: int, rng: np.random.Generator) -> np.ndar
     return out
 
 
+#: how ``deposit_spheres`` lets the grains fall (``packing.order``)
+DEPOSIT_ORDERS = ("lattice", "sequential")
+
+
 def initial_lattice(diameters, lower, upper, rng: np.random.Generator) -> np.ndarray:
     """Loose starting centers (count, 3): a lattice of cells as wide as the largest grain filling
     the box floor, rising layer by layer (above the box top if needed), with a random jitter that
@@ -81,8 +85,17 @@ def deposit_spheres(
     settle_energy: float = 1.0e-4,
     max_time: float = 5.0,
     device="cpu",
+    order: str = "lattice",
 ):
     """Drop rigid spheres of ``diameters`` (count,) m into the box ``lower``/``upper`` (m).
+
+    ``order``: ``"lattice"`` lets all of them fall at once from a loose lattice
+    (:func:`initial_lattice`); ``"sequential"`` drops them one by one, as Liu et al. (2019) added
+    their grains: sphere ``k`` waits at a random point of the box's section (its own radius from
+    the sides) above the bed's height at a loose packing fraction of 0.5 (plus a diameter and a
+    half), untouched, and falls at ``k`` times the release interval ``1.5 sqrt(2 d_max / g)`` (s: the
+    time to fall 2.25 largest diameters, so that a sphere has cleared the next one's drop point);
+    ``info["release_interval"]`` gives it (0 for the lattice).
 
     The contact stiffness is chosen so that the weight of the bed's column, shared evenly, would
     squeeze a bottom grain by 1e-3 of its diameter; force chains concentrate the load, and deep beds
@@ -98,7 +111,8 @@ def deposit_spheres(
     count = len(d)
     lo = np.asarray(lower, dtype=np.float64)
     hi = np.asarray(upper, dtype=np.float64)
-    x0 = initial_lattice(d, lo, hi, rng)
+    if order not in DEPOSIT_ORDERS:
+        raise ConfigError(f"packing.order must be one of {', '.join(DEPOSIT_ORDERS)} (got {order!r})")
     r = 0.5 * d
     m = density * (4.0 / 3.0) * np.pi * r**3
     g = float(np.linalg.norm(gravity))
@@ -108,9 +122,24 @@ def deposit_spheres(
     bed_height = max(float(d.max()), float(np.sum(np.pi / 6.0 * d**3)) / (0.55 * area))
     kn = 1.0e3 * float(m.max()) * g * bed_height / float(d.min()) ** 2
     dt = 0.2 * math.sqrt(float(m.min()) / kn)
+    release = np.zeros(count, dtype=np.int32)
+    interval = 0.0
+    if order == "lattice":
+        x0 = initial_lattice(d, lo, hi, rng)
+    else:
+        if np.any(hi[:2] - lo[:2] < d[:, None]):
+            raise ConfigError("packing.diameters: a grain is wider than the container's section")
+        loose = max(float(d.max()), float(np.sum(np.pi / 6.0 * d**3)) / (0.5 * area))
+        z_wait = lo[2] + loose + 1.5 * float(d.max())
+        x0 = np.empty((count, 3))
+        x0[:, :2] = lo[:2] + r[:, None] + rng.random((count, 2)) * (hi[:2] - lo[:2] - d[:, None])
+        x0[:, 2] = z_wait
+        interval = 1.5 * math.sqrt(2.0 * float(d.max()) / g)
+        release = np.round(np.arange(count) * interval / dt).astype(np.int32)
     dev = wp.get_device(device)
     f32 = np.float32
     spheres = {
+        "release_step": wp.array(release, dtype=wp.int32, device=dev),
         "x": wp.array(x0.astype(f32), dtype=wp.vec3, device=dev),
         "v": wp.zeros(count, dtype=wp.vec3, device=dev),
         "w": wp.zeros(count, dtype=wp.vec3, device=dev),
@@ -139,13 +168,15 @@ def deposit_spheres(
     steps = 0
     max_steps = int(math.ceil(max_time / dt))
     # the fall itself takes at least sqrt(2 h / g); do not test for rest before the grains have landed
-    min_steps = int(math.sqrt(2.0 * float(np.ptp(x0[:, 2]) + d.max()) / g) / dt)
+    # (the last one released, in a sequential deposit)
+    fall = float(np.ptp(x0[:, 2]) if order == "lattice" else x0[0, 2] - lo[2]) + float(d.max())
+    min_steps = int(release[-1]) + int(math.sqrt(2.0 * fall / g) / dt)
     ratio = float("inf")
     scale = float(np.sum(m)) * g * float(d.mean())  # J: the bed's weight times a grain size
     while steps < max_steps:
-        for _ in range(check):
+        for k in range(check):
             grid.build(spheres["x"], cell)
-            launch_deposit_step(grid, spheres, walls, params, dt)
+            launch_deposit_step(grid, spheres, walls, params, dt, steps + k)
         steps += check
         if steps >= min_steps:
             v = spheres["v"].numpy().astype(np.float64)
@@ -167,7 +198,7 @@ def deposit_spheres(
     # and the deepest overlap of two spheres (m)
     i, j = neighbour_pairs(centers, r)
     overlap = r[i] + r[j] - np.linalg.norm(centers[i] - centers[j], axis=1)
-    info = {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt,
+    info = {"time": steps * dt, "steps": steps, "kinetic_ratio": ratio, "contact_stiffness": kn, "dt": dt, "release_interval": interval,
             "max_wall_overlap": float(max(0.0, pressed.max())), "max_grain_overlap": float(max(0.0, overlap.max(initial=0.0)))}
     return centers, info
 

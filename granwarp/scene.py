@@ -71,6 +71,7 @@ def grain_layout(cfg: Config):
         settle_energy=pk.settle_energy,
         max_time=pk.max_time,
         device=sim.device,
+        order=pk.order,
     )
     return centers, diameters, info
 

@@ -4,6 +4,9 @@ Spheres of radius ``r`` and mass ``m`` touch each other and the container planes
 spring-dashpot normal law and a viscous-Coulomb tangential law (no history: a packing only needs
 the grains to come to rest, not an exact friction path), with Cundall's local damping to settle
 them sooner (it vanishes at rest, so the final packing is an equilibrium). Neighbours come from a Warp hash grid.
+
+A sphere whose ``release_step`` lies ahead of the current ``step`` is held where it is: it feels
+no force, does not move and touches nothing (the sequential deposit drops the grains one by one).
 """
 
 import warp as wp
@@ -47,7 +50,9 @@ def deposit_forces_kernel(
     damping_ratio: float,
     friction: float,
     gravity: wp.vec3,
+    release_step: wp.array(dtype=wp.int32),
     # state
+    step: int,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     w: wp.array(dtype=wp.vec3),
@@ -56,6 +61,10 @@ def deposit_forces_kernel(
     torque: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
+    if release_step[i] > step:  # held: not dropped yet
+        force[i] = wp.vec3(0.0)
+        torque[i] = wp.vec3(0.0)
+        return
     xi = x[i]
     ri = radius[i]
     mi = mass[i]
@@ -64,7 +73,7 @@ def deposit_forces_kernel(
     query = wp.hash_grid_query(grid, xi, ri + max_radius)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if j == i:
+        if j == i or release_step[j] > step:
             continue
         d = x[j] - xi
         dist = wp.length(d)
@@ -102,11 +111,15 @@ def deposit_integrate_kernel(
     torque: wp.array(dtype=wp.vec3),
     local_damping: float,
     dt: float,
+    release_step: wp.array(dtype=wp.int32),
+    step: int,
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     w: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
+    if release_step[i] > step:
+        return
     m = mass[i]
     r = radius[i]
     f = force[i]
@@ -121,8 +134,9 @@ def deposit_integrate_kernel(
     x[i] = x[i] + v[i] * dt
 
 
-def launch_deposit_step(grid, spheres, walls, params, dt):
-    """One step of the deposit: forces (hash grid neighbours, walls), then symplectic Euler."""
+def launch_deposit_step(grid, spheres, walls, params, dt, step=0):
+    """Step ``step`` of the deposit: forces (hash grid neighbours, walls), then symplectic Euler;
+    ``spheres["release_step"]`` (int32) holds each sphere until its step."""
     n = spheres["x"].shape[0]
     if n == 0:
         return
@@ -142,6 +156,8 @@ def launch_deposit_step(grid, spheres, walls, params, dt):
             params["damping_ratio"],
             params["friction"],
             params["gravity"],
+            spheres["release_step"],
+            int(step),
             spheres["x"],
             spheres["v"],
             spheres["w"],
@@ -152,7 +168,8 @@ def launch_deposit_step(grid, spheres, walls, params, dt):
     wp.launch(
         deposit_integrate_kernel,
         dim=n,
-        inputs=[spheres["radius"], spheres["mass"], spheres["force"], spheres["torque"], params["local_damping"], float(dt)],
+        inputs=[spheres["radius"], spheres["mass"], spheres["force"], spheres["torque"], params["local_damping"], float(dt),
+                spheres["release_step"], int(step)],
         outputs=[spheres["x"], spheres["v"], spheres["w"]],
         device=device,
     )

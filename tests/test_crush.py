@@ -63,6 +63,60 @@ def test_deposit_settles_inside_without_overlap():
     assert not np.allclose(other, centers)
 
 
+def test_sequential_deposit_drops_the_grains_one_by_one_and_rests():
+    """Check that packing.order = "sequential" releases the grains one at a time (the deposit lasts
+    at least count - 1 release intervals), that they rest inside the box on the base or on each
+    other, barely overlapping, and that the seed reproduces it."""
+    d = np.full(10, 0.03)
+    lo, hi = [0.0, 0.0, 0.0], [0.08, 0.08, 0.4]
+    centers, info = deposit_spheres(d, lo, hi, density=2400.0, seed=3, order="sequential")
+    r = 0.5 * d
+    assert info["release_interval"] == pytest.approx(1.5 * np.sqrt(2.0 * 0.03 / 9.81))
+    assert info["time"] >= (len(d) - 1) * info["release_interval"]
+    assert info["kinetic_ratio"] < 1e-4
+    # inside every wall: the spring is sized to squeeze a grain 1e-3 d under the column's mean weight,
+    # force chains press the most loaded 2-3 times deeper (the deposit's docstring; 2.2e-3 d here)
+    tol = 3.0e-3 * d
+    assert np.all(centers[:, 2] - r > -tol) and np.all(centers[:, :2] - r[:, None] > -tol[:, None])
+    assert np.all(hi[0] - centers[:, 0] - r > -tol) and np.all(hi[1] - centers[:, 1] - r > -tol)
+    dist = np.linalg.norm(centers[:, None] - centers[None], axis=2)
+    gap = dist - (r[:, None] + r[None])
+    np.fill_diagonal(gap, np.inf)
+    assert gap.min() > -tol.min()
+    assert np.all((centers[:, 2] - r < 1e-3 * d) | (gap.min(axis=1) < 1e-3 * d))  # none hovers
+    assert len(np.unique(np.round(centers[:, 2] / 0.005))) > 2  # they piled up, not one layer
+    again, _ = deposit_spheres(d, lo, hi, density=2400.0, seed=3, order="sequential")
+    np.testing.assert_array_equal(again, centers)
+    with pytest.raises(gw.ConfigError, match="packing.order"):
+        deposit_spheres(d, lo, hi, density=2400.0, order="rain")
+
+
+def test_a_held_sphere_neither_moves_nor_touches():
+    """Check the deposit kernel's hold: of two spheres at one point, the one not yet released keeps
+    its place and feels nothing, and the released one falls as if alone (gravity only)."""
+    import warp as wp
+
+    from granwarp.kernels.deposit import launch_deposit_step
+
+    x = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5]], np.float32)
+    spheres = {
+        "release_step": wp.array(np.array([0, 10], np.int32), dtype=wp.int32),
+        "x": wp.array(x, dtype=wp.vec3), "v": wp.zeros(2, dtype=wp.vec3), "w": wp.zeros(2, dtype=wp.vec3),
+        "force": wp.zeros(2, dtype=wp.vec3), "torque": wp.zeros(2, dtype=wp.vec3),
+        "radius": wp.array(np.full(2, 0.01, np.float32), dtype=float), "mass": wp.array(np.full(2, 0.01, np.float32), dtype=float),
+    }
+    walls = {"point": wp.array(np.zeros((1, 3), np.float32), dtype=wp.vec3), "normal": wp.array(np.array([[0, 0, 1]], np.float32), dtype=wp.vec3)}
+    params = {"max_radius": 0.01, "kn": 1.0e4, "damping_ratio": 0.1, "friction": 0.3, "local_damping": 0.0, "gravity": wp.vec3(0.0, 0.0, -9.81)}
+    grid = wp.HashGrid(8, 8, 8)
+    for step in range(5):
+        grid.build(spheres["x"], 0.02)
+        launch_deposit_step(grid, spheres, walls, params, 1.0e-3, step)
+    xs, vs = spheres["x"].numpy(), spheres["v"].numpy()
+    np.testing.assert_array_equal(xs[1], x[1])
+    np.testing.assert_array_equal(vs[1], 0.0)
+    np.testing.assert_allclose(vs[0], [0.0, 0.0, -5 * 9.81e-3], rtol=1e-5)  # no push from the held one
+
+
 def test_settle_closes_the_gap_between_meshed_grains(tmp_path):
     """Check that grains.settle leaves two stacked faceted grains touching (common plane depth ~ 0)."""
 
