@@ -21,6 +21,15 @@ run's config is used as it is (its stop force and stop displacement lifted so th
 are all taken, also from a run that ended at its stop force); ``--warmup`` defaults to 0 then, and
 ``--grains``, ``--mesh-size``, ``--diameter``, ``--plate-velocity`` and ``--seed`` are the run's.
 
+``--crushed STRAIN`` times the bed of ``--grains`` etc. crushed to that strain first (the plate's
+travel over the bed's height, from the plate's start on the highest block to the base): the run that
+gets there is kept in ``$GRANWARP_CACHE/bench/crushed_<key>`` (the key covers the bed's config, the
+strain and the granwarp version, not the device), and the timing resumes from its checkpoint as
+``--resume`` does; a later call with the same bed and strain reuses it. Anyone can reproduce a
+crushed-bed figure this way without a saved run.
+
+    python benchmarks/bench.py --device cuda:0 --grains 1000 --mesh-size 0.005 --crushed 0.1 --steps 500
+
 Meshes come from the mesh cache (``$GRANWARP_CACHE``, default ``~/.cache/granwarp``) when gmsh is
 absent. Nothing is written but the optional JSON file. Exit code 2 on a bad argument.
 """
@@ -29,8 +38,11 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import json
 import math
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -288,6 +300,40 @@ def resumed_simulation(run_dir, device):
     return sim
 
 
+def crushed_run(grains, mesh_size, strain, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print, cache_root=None):
+    """The run folder of the benchmark bed crushed to ``strain`` (plate travel over the bed's height),
+    made on ``device`` or reused from ``cache_root`` (default ``$GRANWARP_CACHE/bench``). The run
+    goes to a temporary folder first and is renamed when it has ended, so a folder in the cache is
+    always a whole run."""
+    import granwarp as gw
+    from granwarp import config as config_mod
+    from granwarp.mesh import default_cache_dir
+
+    raw = bed_config(grains, diameter, mesh_size, device, plate_velocity, seed)
+    keyed = json.loads(json.dumps(raw))
+    keyed["simulation"].pop("device")
+    text = json.dumps({"bed": keyed, "strain": float(strain), "granwarp": gw.__version__}, sort_keys=True)
+    key = hashlib.sha256(text.encode()).hexdigest()[:16]
+    root = Path(cache_root) if cache_root is not None else Path(default_cache_dir()) / "bench"
+    folder = root / f"crushed_{key}"
+    if (folder / "summary.json").is_file():
+        log(f"reusing the bed crushed to strain {strain:g}: {folder}")
+        return folder
+    tmp = root / f".crushed_{key}.{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    root.mkdir(parents=True, exist_ok=True)
+    sim = gw.Simulation(config_mod.validate(raw), out_dir=tmp)
+    base = float(sim.cfg.container.lower[2])
+    height = float(sim.model.host["points"][:, 2].max()) - base
+    sim.cfg.plate.stop_displacement = float(strain) * height
+    log(f"crushing the bed to strain {strain:g} ({sim.cfg.plate.stop_displacement * 1e3:.3g} mm of a {height * 1e3:.3g} mm bed) on {device}")
+    t0 = time.perf_counter()
+    sim.run()
+    log(f"crushed in {time.perf_counter() - t0:.0f} s ({sim.step_count} steps); kept in {folder}")
+    os.replace(tmp, folder)
+    return folder
+
+
 def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print,
             resume=None):
     """Build the bed (or continue the run in the folder ``resume`` from its checkpoint), warm up, time
@@ -450,7 +496,14 @@ def parse_args(argv):
     p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="time the steps from the checkpoint of the run in DIR (a bed deep in a crush) instead of a fresh bed")
+    p.add_argument("--crushed", type=float, default=None, metavar="STRAIN",
+                   help="time the bed crushed to this strain (plate travel over bed height, 0 to 1), made first or reused from the cache")
     a = p.parse_args(argv)
+    if a.crushed is not None:
+        if not (math.isfinite(a.crushed) and 0.0 < a.crushed < 1.0):
+            raise UsageError(f"--crushed must be a strain between 0 and 1 (got {a.crushed})")
+        if a.resume is not None:
+            raise UsageError("--crushed and --resume both say where the bed comes from: give one")
     if a.grains < 1:
         raise UsageError(f"--grains must be at least 1 (got {a.grains})")
     if a.steps < 1:
@@ -481,8 +534,13 @@ def main(argv=None) -> int:
 
     try:
         a = parse_args(argv)
+        log = lambda s: print(s, file=sys.stderr)  # noqa: E731
+        resume = a.resume
+        if a.crushed is not None:
+            resume = crushed_run(a.grains, a.mesh_size, a.crushed, a.device, a.diameter, a.plate_velocity, a.seed, log=log)
         r = measure(a.grains, a.mesh_size, a.steps, a.warmup, a.device, a.diameter, a.plate_velocity, a.seed,
-                    log=lambda s: print(s, file=sys.stderr), resume=a.resume)
+                    log=log, resume=resume)
+        r["crushed_strain"] = a.crushed
     except (UsageError, GranwarpError) as e:
         print(f"bench: {e}", file=sys.stderr)
         return 2

@@ -105,3 +105,27 @@ def test_bench_resumes_a_run_that_stopped_at_its_stop_force(tmp_path, capsys):
     r = json.loads(out.read_text())
     assert r["start_step"] == summary["steps"] and r["steps"] == 10
     assert r["plate_force_start"] > 0 and r["tet_steps_per_second"] > 0
+
+
+def test_bench_crushes_the_bed_to_the_strain_once_and_reuses_it(tmp_path, monkeypatch, capsys):
+    """Run --crushed: check the bed is first crushed to the strain (the plate travelled strain times
+    the bed's height, beams broke), the timing starts from there, and a second call reuses the cached
+    run instead of crushing again; --crushed outside (0, 1) or with --resume exits 2."""
+    monkeypatch.setenv("GRANWARP_CACHE", str(tmp_path / "cache"))
+    args = ["--device", "cpu", "--grains", "2", "--mesh-size", "0.015", "--plate-velocity", "2", "--crushed", "0.01", "--steps", "10"]
+    out = tmp_path / "bench.json"
+    assert _bench().main(args + ["--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    folder = Path(r["resumed_from"])
+    assert folder.parent == tmp_path / "cache" / "bench" and r["crushed_strain"] == 0.01
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["stop_reason"] == "stop_displacement" and summary["broken_beams"] > 0
+    assert r["start_step"] == summary["steps"] > 0 and r["plate_force_start"] > 0
+    capsys.readouterr()
+    assert _bench().main(args) == 0
+    assert "reusing the bed crushed to strain 0.01" in capsys.readouterr().err
+    assert len(list((tmp_path / "cache" / "bench").iterdir())) == 1
+    assert _bench().main(["--crushed", "1.5"]) == 2
+    assert "--crushed must be a strain between 0 and 1" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert _bench().main(["--crushed", "0.1", "--resume", str(folder)]) == 2
+    assert "give one" in capsys.readouterr().err.strip().splitlines()[-1]
