@@ -11,9 +11,14 @@ IMAGES = ROOT / "docs" / "images"
 
 
 def setup():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    """Quiet Warp, the Agg backend where matplotlib is installed (the scripts that plot need it; the
+    others also run where it is not, e.g. a GPU machine), and the output folders."""
+    try:
+        import matplotlib
+    except ImportError:
+        pass
+    else:
+        matplotlib.use("Agg")
     import warp as wp
 
     wp.config.quiet = True

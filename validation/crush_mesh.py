@@ -11,6 +11,7 @@ less than 75% of the grain (``split_fraction``). Each job is ``MESH:SEED:BOND_FR
 the peak load is compared with Hiramatsu-Oka's 5386 N.
 
     python validation/crush_mesh.py --device cuda:0 0.0075:0:0.7 0.005:0:0.7 0.0035:0:0.7
+    python validation/crush_mesh.py --device cuda:0 --budget 450 --results $OUT/crush_mesh.json 0.005:1:0.7:0.3 ...
     (about 1, 2 and 6 minutes per job on one GPU; 14 minutes, 2 hours and 6 hours on one CPU core)
 
 Writes validation/results/crush_mesh.json (one entry per job, appended, with the load curve).
@@ -19,6 +20,7 @@ Writes validation/results/crush_mesh.json (one entry per job, appended, with the
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 from common import RESULTS, log, setup
@@ -38,14 +40,17 @@ DIAMETER = 0.04
 
 def main():
     setup()
+    import warp as wp
+
     from granwarp.calibration.strength import crush_sphere, hiramatsu_oka_force
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("jobs", nargs="+", help="MESH:SEED:BOND_FRICTION[:MOMENT_FACTOR], e.g. 0.0075:0:0.1:0")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--budget", type=float, default=float("inf"), help="start no job after this many seconds")
+    parser.add_argument("--results", type=Path, default=RESULTS / "crush_mesh.json", help="the JSON file the runs are appended to")
     args = parser.parse_args()
-    path = RESULTS / "crush_mesh.json"
+    path = args.results
     rows = json.loads(path.read_text())["runs"] if path.exists() else []
     target = hiramatsu_oka_force(MATERIAL["tensile_strength"], DIAMETER)
     start = time.time()
@@ -59,8 +64,9 @@ def main():
         t = time.time()
         r = crush_sphere(material, DIAMETER, float(mesh), seed=int(seed), device=args.device, dt_safety=0.6, split_fraction=0.75)
         k = np.linspace(0, len(r.force) - 1, min(len(r.force), 200)).astype(int)
+        device = args.device if args.device == "cpu" else f"{args.device} ({wp.get_device(args.device).name})"
         row = {
-            "mesh_size": float(mesh), "seed": int(seed), "bond_friction": float(friction), "bond_moment_factor": beta, "device": args.device,
+            "mesh_size": float(mesh), "seed": int(seed), "bond_friction": float(friction), "bond_moment_factor": beta, "device": device,
             "peak_force": r.peak_force, "hiramatsu_oka_ratio": r.peak_force / target, "travel_at_peak_mm": r.peak_displacement * 1e3,
             "stopped": r.stopped, "broken_fraction": r.broken_fraction, "steps": r.steps, "wall_seconds": time.time() - t,
             "balance_error_range": [float(np.nanmin(r.energy["balance_error"])), float(np.nanmax(r.energy["balance_error"]))],
