@@ -61,6 +61,17 @@ def _grid_dims(positions: np.ndarray, cell: float, block_count: int):
     return tuple(int(d) for d in dims)
 
 
+def world_shifts(rest_position, block_world, world_count: int, cell: float) -> np.ndarray:
+    """(M, 3) float64 offsets (m) of the worlds' points in the hash grid: world ``w`` shifted along x
+    by ``w`` times the worlds' x extent plus 4 cells, so that the worlds' hash cells do not mix (the
+    candidate test refuses pairs across worlds in any case; the shift only spares the work)."""
+    shift = np.zeros((world_count, 3))
+    if world_count > 1 and len(rest_position):
+        pitch = float(np.ptp(rest_position[:, 0])) + 4.0 * cell
+        shift[:, 0] = pitch * np.arange(world_count)
+    return shift
+
+
 #: factor by which the candidate capacity grows when a build needs more slots
 GROWTH = 1.5
 
@@ -97,7 +108,8 @@ class BroadPhase:
       - ``block_beams`` (N,) vec4i: beam ids per block, -1 padded; ``block_vertex_ids`` (N,) vec4i:
         global rest-mesh vertex ids of each block.
       - ``block_lower``, ``block_upper`` (N,) vec3 m: expanded boxes at the build; ``block_center``
-        (N,) vec3 m: centroids at the build; ``block_extent`` (N,) m, ``max_extent`` (1,) m.
+        (N,) vec3 m: centroids at the build, shifted by their world's :attr:`world_shift` (the hash-grid
+        points); ``block_extent`` (N,) m, ``max_extent`` (1,) m.
       - ``build_displacement`` (N,) vec3 m and ``build_orientation`` (N,) quat: the pose at the build
         (displacements rather than world positions: their difference is exact in float32);
         ``build_beam_intact`` (B,) int32: the beam flags the exclusions were built with.
@@ -122,7 +134,12 @@ class BroadPhase:
         self.max_radius = float(radius.max()) if n else 0.0
         #: hash-grid cell width (m): the largest query radius is about 2 max_radius + skin
         self.cell_size = max(2.0 * self.max_radius + skin, 1.0e-30)
-        self.grid_dims = _grid_dims(np.asarray(host["block_rest_position"], dtype=np.float64), self.cell_size, n)
+        rest = np.asarray(host["block_rest_position"], dtype=np.float64).reshape(-1, 3)
+        shift = world_shifts(rest, host.get("block_world"), model.world_count, self.cell_size)
+        #: (M,) vec3 m: where each world lies in the hash grid (its blocks' points shifted along x)
+        self.world_shift = wp.array(shift.astype(np.float32), dtype=wp.vec3, device=self.device)
+        hashed = rest + shift[host["block_world"]] if model.world_count > 1 else rest
+        self.grid_dims = _grid_dims(hashed, self.cell_size, n)
         self.grid = wp.HashGrid(*self.grid_dims, device=self.device)
 
         dev = self.device

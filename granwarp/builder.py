@@ -93,12 +93,43 @@ class ModelBuilder:
         self.walls: list[_Wall] = []
         self.measuring_points = []
         #: the pressure plate's wall index (-1: none), the plate load (N) that stops the run and the
-        #: wall the plate presses against (-1: the first wall facing the plate, if any)
+        #: wall the plate presses against (-1: the first wall facing the plate, if any), of the
+        #: world being built
         self.plate_wall = -1
         self.plate_stop_force = None
         self.base_wall = -1
+        #: worlds (:meth:`begin_world`): the index of the world being built, and per world its first
+        #: grain, wall and measuring point, its plate and base walls and its Weibull seed
+        self.world = 0
+        self._world_start = [(0, 0, 0)]
+        self._world_plate = []
+        self._world_base = []
+        self._world_seed = []
 
     # ------------------------------------------------------------------ input
+    def begin_world(self, strength_seed=None):
+        """Start the next world of an ensemble: the grains, walls, plate and measuring points added
+        from now on belong to it (those added before to the previous one; a builder that never calls
+        this builds one world). Worlds share the material and the time step but never touch: no
+        contact across worlds, each its own walls and plate, its own stop rule. Every world must have
+        the same walls in the same order. ``strength_seed``: the seed of this world's Weibull bond
+        strengths (None: keep :attr:`strength_seed`). Returns the new world's index."""
+        self._close_world()
+        self.world += 1
+        self._world_start.append((self._grain_offset, len(self.walls), len(self.measuring_points)))
+        self.plate_wall, self.base_wall = -1, -1
+        if strength_seed is not None:
+            self.strength_seed = int(strength_seed)
+        return self.world
+
+    def _close_world(self):
+        """Record the plate, base and seed of the world being built (once per world)."""
+        if len(self._world_plate) == self.world + 1:
+            return
+        self._world_plate.append(self.plate_wall)
+        self._world_base.append(self.base_wall)
+        self._world_seed.append(int(self.strength_seed))
+
     def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None, diameter=None):
         """Add blocks: ``points`` (P,3) m, ``tets`` (T,4) vertex ids, ``tet_grain`` (T,) local grain ids
         0..G-1. ``velocity`` / ``angular_velocity``: the grains' initial rigid motion, (G,3) per grain
@@ -155,7 +186,7 @@ class ModelBuilder:
         side walls of :func:`granwarp.packing.box_walls` (named :data:`granwarp.packing.BOX_WALL_NAMES`).
         The base is the wall a plate presses against. Returns the five wall indices."""
         ids = [self.add_wall(p, n, friction, name=name, stiffness=stiffness) for name, p, n in box_walls(lower, upper)]
-        self.base_wall = ids[0]
+        self.base_wall = ids[0] - self._world_start[-1][1]  # within its world
         return ids
 
     def add_plate(self, axis: int, position: float, friction=0.5, stiffness=None, stop_force=None):
@@ -171,15 +202,16 @@ class ModelBuilder:
         point[axis] = position
         normal = np.zeros(3)
         normal[axis] = -1.0
-        self.plate_wall = self.add_wall(point, normal, friction, name="plate", stiffness=stiffness)
+        wall = self.add_wall(point, normal, friction, name="plate", stiffness=stiffness)
+        self.plate_wall = wall - self._world_start[-1][1]  # within its world
         self.plate_stop_force = None if stop_force is None else float(stop_force)
-        return self.plate_wall
+        return wall
 
     def add_measuring_point(self, wall, center, radius, name):
         """Record the wall-normal contact force inside a circle of ``radius`` (m) around ``center``."""
         if not radius > 0.0:
             raise ConfigError(f"measuring_points '{name}'.radius must be positive (got {radius})")
-        self.measuring_points.append((int(wall), np.asarray(center, dtype=np.float64), float(radius), name))
+        self.measuring_points.append((int(wall), np.asarray(center, dtype=np.float64), float(radius), name, self.world))
         return len(self.measuring_points) - 1
 
     # --------------------------------------------------------------- finalize
@@ -187,6 +219,7 @@ class ModelBuilder:
         """Validate everything and build the Model on ``device``."""
         mat = self.material
         mat.validate()
+        self._close_world()
         if not self.mass_scaling >= 1.0:
             raise ConfigError(f"simulation.mass_scaling must be >= 1 (got {self.mass_scaling})")
         if not self._tets:
@@ -228,9 +261,13 @@ class ModelBuilder:
         tau_c = mat.shear_strength if mat.beam_shear_strength is None else mat.beam_shear_strength
         tensile = np.full(len(i), big or sigma_t)
         shear = np.full(len(i), big or tau_c)
+        worlds = self._world_layout(grain, face_tets)
         factor = np.ones(len(i))
         if mat.weibull_modulus is not None and not mat.unbreakable:
-            factor = weibull_strength_factors(len(i), mat.weibull_modulus, self.strength_seed)
+            # each world draws its beams' factors from its own seed, in beam order (as a run of its own would)
+            starts = worlds["beam_start"]
+            for w, seed in enumerate(self._world_seed):
+                factor[starts[w] : starts[w + 1]] = weibull_strength_factors(int(starts[w + 1] - starts[w]), mat.weibull_modulus, seed)
             tensile, shear = tensile * factor, shear * factor
         kappa_f, clamped = softening_limit(None if mat.unbreakable or not mat.fracture_energy else mat.fracture_energy, E, tensile, length)
         if clamped:
@@ -302,12 +339,28 @@ class ModelBuilder:
         model.measure_center = arr(np.array([m[1] for m in mps], np.float32).reshape(-1, 3), wp.vec3)
         model.measure_radius = arr(np.array([m[2] for m in mps], np.float32), float)
         model.measure_names = [m[3] for m in mps]
-        model.plate_wall = self.plate_wall
-        model.base_wall = self.base_wall
-        if model.plate_wall >= 0 and model.base_wall < 0:  # the first wall facing the plate
-            axis = int(np.argmax(np.abs(walls[model.plate_wall].normal)))
-            facing = [k for k, w in enumerate(walls) if k != model.plate_wall and w.normal[axis] > 0.999]
-            model.base_wall = facing[0] if facing else -1
+        model.measure_world = arr(np.array([m[4] for m in mps], np.int32), wp.int32)
+        per_world = worlds["wall_count"]
+        plates, bases = [], []
+        for w in range(worlds["count"]):
+            first = w * per_world
+            plate, base = self._world_plate[w], self._world_base[w]
+            if plate >= 0 and base < 0:  # the first wall of the world facing the plate
+                axis = int(np.argmax(np.abs(walls[first + plate].normal)))
+                facing = [k for k in range(per_world) if k != plate and walls[first + k].normal[axis] > 0.999]
+                base = facing[0] if facing else -1
+            plates.append(first + plate if plate >= 0 else -1)
+            bases.append(first + base if base >= 0 else -1)
+        if len({(p - w * per_world if p >= 0 else -1) for w, p in enumerate(plates)}) > 1:
+            raise ConfigError("every world needs the same walls: one has a plate where another has none, or elsewhere")
+        model.world_count = worlds["count"]
+        model.world_wall_count = per_world
+        model.plate_wall = plates[0]
+        model.base_wall = bases[0]
+        model.block_world = arr(worlds["block_world"], wp.int32)
+        model.wall_world = arr(np.repeat(np.arange(worlds["count"], dtype=np.int32), per_world), wp.int32)
+        model.world_plate_wall = arr(np.array(plates, np.int32), wp.int32)
+        model.world_base_wall = arr(np.array(bases, np.int32), wp.int32)
         if self.plate_stop_force is not None:
             model.plate_stop_force = self.plate_stop_force
 
@@ -349,9 +402,39 @@ class ModelBuilder:
             "wall_normal": np.array([w.normal for w in walls]).reshape(-1, 3),
             "gravity": self.gravity,
             "local_damping": self.local_damping,
+            "block_world": worlds["block_world"],
+            "world_block_start": worlds["block_start"],
+            "world_beam_start": worlds["beam_start"],
+            "world_grain_start": worlds["grain_start"],
+            "world_measure_start": worlds["measure_start"],
+            "world_plate_wall": np.array(plates, np.int64),
+            "world_base_wall": np.array(bases, np.int64),
         }
         model.dt_critical = critical_time_step(model, self.spectrum_grains)
         return model
+
+
+    def _world_layout(self, grain, beam_blocks) -> dict:
+        """The worlds' index ranges (int64 prefix arrays of length ``count + 1``) over the blocks, beams,
+        grains and measuring points, each block's world (int32), and the walls per world; refuses
+        worlds whose walls differ in number."""
+        count = self.world + 1
+        grain_start = np.array([g for g, _, _ in self._world_start] + [self._grain_offset], np.int64)
+        wall_start = np.array([k for _, k, _ in self._world_start] + [len(self.walls)], np.int64)
+        measure_start = np.array([m for _, _, m in self._world_start] + [len(self.measuring_points)], np.int64)
+        walls = np.diff(wall_start)
+        if np.any(walls != walls[0]):
+            raise ConfigError(f"every world needs the same walls: the worlds have {sorted(set(walls.tolist()))} walls")
+        if np.any(np.diff(grain_start) <= 0):
+            raise GranwarpError("every world needs grains: add_grains() after each begin_world()")
+        block_world = (np.searchsorted(grain_start, grain, side="right") - 1).astype(np.int32)
+        block_start = np.searchsorted(block_world, np.arange(count + 1)).astype(np.int64)
+        beam_world = block_world[np.asarray(beam_blocks, np.int64)[:, 0]] if len(beam_blocks) else np.zeros(0, np.int32)
+        if np.any(np.diff(block_world) < 0) or np.any(np.diff(beam_world) < 0):
+            raise GranwarpError("the worlds' blocks and beams must come in world order")
+        beam_start = np.searchsorted(beam_world, np.arange(count + 1)).astype(np.int64)
+        return {"count": count, "wall_count": int(walls[0]), "block_world": block_world, "block_start": block_start,
+                "beam_start": beam_start, "grain_start": grain_start, "measure_start": measure_start}
 
 
 def default_contact_stiffness(mat: Material, mean_beam_length: float) -> float:

@@ -280,6 +280,8 @@ def load_checkpoint(path, sim, data=None):
             f"{sim.dt!r} s; resume with the dt of the run (set simulation.dt = {extra.get('dt')!r})"
         )
     for name in sim.state.array_names:
+        if name == "world_active" and "state/world_active" not in data:
+            continue  # written before worlds existed: one world, still stepping (the fresh state's ones)
         _put(path, f"state/{name}", _need(data, path, f"state/{name}"), getattr(sim.state, name))
     _put(path, "control/gravity", _need(data, path, "control/gravity"), sim.control.gravity)
     _put(path, "control/wall_velocity", _need(data, path, "control/wall_velocity"), sim.control.wall_velocity)

@@ -11,10 +11,12 @@ is rebuilt so that newly freed neighbours become candidates.
 
 from __future__ import annotations
 
+import math
+
 import warp as wp
 
 from .broad_phase import BroadPhase
-from .kernels.block_contact import launch_block_contact, launch_remap_history
+from .kernels.block_contact import launch_block_contact, launch_remap_history, launch_reset_stats
 
 
 class Contacts:
@@ -30,7 +32,7 @@ class Contacts:
     - ``normal_spring`` (capacity,) vec2 (J, m): energy stored in the pair's normal spring (the
       spring's work since the pair touched; under the overlap-volume law its potential ``W``) and its
       overlap at the last step (``V / A_ref`` under that law); sizes the dashpot.
-    - ``stats`` (2,) float: ``[active contacts, deepest overlap (m)]`` of the last step.
+    - ``stats`` (2 M,) float: ``[active contacts, deepest overlap (m)]`` of each world's last step.
 
     The per-slot arrays have :attr:`BroadPhase.capacity` slots (only the first ``broad.total`` are
     used) and are reallocated with it (compare :attr:`layout_version`).
@@ -41,7 +43,7 @@ class Contacts:
         # blocks of one fragment do not contact each other, except across a broken beam (see
         # granwarp.kernels.broad_phase): the vertex-neighbour rule (mode 1) set off breakage cascades
         self.broad = BroadPhase(model, max_candidates=max_candidates, skin=skin, exclude_vertex_neighbours=3)
-        self.stats = wp.zeros(2, dtype=float, device=model.device)
+        self.stats = wp.zeros(2 * model.world_count, dtype=float, device=model.device)
         self.active_count = wp.zeros(1, dtype=wp.int32, device=model.device)
         self._allocate_slots()
         self._built = False
@@ -113,15 +115,21 @@ class Contacts:
         """Contact loads of all candidate pairs into ``state_in``; spring work into :attr:`work`,
         friction, dashpot and the work left by opened contacts into ``state_out``; ``fragments``: the
         :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
-        self.stats.zero_()
+        launch_reset_stats(model, self, state_in)
         launch_block_contact(model, self, state_in, state_out, dt, fragments)
         self.broad.launch_motion(state_in)
 
-    def held_energy(self) -> float:
-        """Energy (J) the springs of the touching block pairs hold: the sum of :attr:`work` (one host read)."""
-        return float(self.work.numpy().sum())
+    def held_energy(self, world: int | None = None) -> float:
+        """Energy (J) the springs of the touching block pairs hold: the sum of :attr:`work` (one host
+        read), of one world's pairs when ``world`` is given. Summed exactly (``math.fsum``), so that
+        the result does not depend on which slots the candidate list gave the pairs."""
+        work = self.work.numpy()[: self.broad.total]
+        if world is not None and self.model.world_count > 1:
+            owner = self.broad.candidate_owner.numpy()[: self.broad.total]
+            work = work[self.model.host["block_world"][owner] == world]
+        return math.fsum(work[work != 0.0].tolist())
 
-    def read_stats(self):
-        """``(active contacts, deepest overlap in m)`` of the last step (one host read)."""
+    def read_stats(self, world: int = 0):
+        """``(active contacts, deepest overlap in m)`` of the last step of ``world`` (one host read)."""
         s = self.stats.numpy()
-        return int(s[0]), float(s[1])
+        return int(s[2 * world]), float(s[2 * world + 1])

@@ -11,6 +11,9 @@ import warp as wp
 
 from .geometry import quat_to_matrix
 
+#: :attr:`Control.world_step_limit` of a world without a limit
+NO_STEP_LIMIT = 2**31 - 1
+
 
 class Model:
     """Everything that does not change during a run, built by :class:`granwarp.ModelBuilder`.
@@ -47,7 +50,15 @@ class Model:
     ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block),
     ``contact_law`` (int: the index of ``material.contact_law`` in :data:`granwarp.material.CONTACT_LAWS`,
     0 common plane, 1 overlap volume; the contact stages pick their kernels by it).
-    Measuring points: ``measure_wall`` (P,) int32, ``measure_center`` (P,) vec3, ``measure_radius`` (P,).
+    Measuring points: ``measure_wall`` (P,) int32, ``measure_center`` (P,) vec3, ``measure_radius`` (P,),
+    ``measure_world`` (P,) int32.
+    Worlds (an ensemble's realisations in one model, :meth:`granwarp.ModelBuilder.begin_world`; one
+    world otherwise): ``world_count`` (int, ``M``), ``world_wall_count`` (int, ``W / M``: every world
+    has the same walls, world ``w``'s wall ``k`` at ``w W/M + k``), ``block_world`` (N,) int32,
+    ``wall_world`` (W,) int32, ``world_plate_wall`` and ``world_base_wall`` (M,) int32 (global wall
+    indices, -1: none). Blocks, beams, grains and measuring points of a world are contiguous
+    (``host["world_block_start"]`` etc., (M + 1,) prefix arrays); blocks of different worlds never
+    touch. ``plate_wall`` and ``base_wall`` are world 0's.
     """
 
     def __init__(self):
@@ -57,6 +68,9 @@ class Model:
         self.wall_count = 0
         self.measure_count = 0
         self.grain_count = 0
+        #: realisations in the model (worlds) and the walls of each
+        self.world_count = 1
+        self.world_wall_count = 0
         #: normal contact law, index in granwarp.material.CONTACT_LAWS (0: common plane)
         self.contact_law = 0
         #: wall index of the pressure plate (-1: none) and of the base it presses against (-1: none)
@@ -115,16 +129,20 @@ class State:
       - ``wall_position`` (W,) vec3d m: a point of each wall plane (the plate moves), in float64
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
-      - ``block_wall_mask`` (N,) int32: bit ``k`` set while block ``i`` is in contact with wall ``k``
+      - ``block_wall_mask`` (N,) int32: bit ``k`` set while block ``i`` is in contact with wall ``k`` of its world
         (its pair slots hold a history); a pair whose bit is clear has zero slots, so the wall stage
         and the fragment sums skip the far pairs of a block without touching their slots.
-      - ``wall_tangential`` (N W,) vec3 m: tangential spring history of each block-wall pair.
-      - ``wall_normal_spring`` (N W,) vec2 (J, m): energy stored in the normal spring of each
+      - ``wall_tangential`` (N W/M,) vec3 m: tangential spring history of each block-wall pair (block
+        ``i`` and wall ``k`` of its world in slot ``i W/M + k``).
+      - ``wall_normal_spring`` (N W/M,) vec2 (J, m): energy stored in the normal spring of each
         block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``;
         under the overlap-volume law the potential ``kn V^2 / (2 A_ref)``) and its overlap at the
         last step (``V / A_ref`` under that law); sizes the contact dashpot.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
-      - ``energy_broken``, ``energy_friction`` (1,) float64 J: accumulated dissipation (the elastic
+      - ``world_active`` (M,) int32: 1 while the world steps, 0 once it has stopped (its plate load
+        reached ``model.plate_stop_force``, or its step limit :attr:`Control.world_step_limit`): a
+        stopped world's blocks, beams, contacts and walls stay as they were at its last step.
+      - ``energy_broken``, ``energy_friction`` (M,) float64 J, per world: accumulated dissipation (the elastic
         energy of the beams at the step they broke, and the softening beams' dissipation as their
         damage grows; the Coulomb slip of the contacts).
       - Energy budget accumulators, float64 J, booked on the device every step (each thread adds to
@@ -139,13 +157,13 @@ class State:
         block), ``block_energy_contact_loss`` (N,) the work left in the springs of contacts that
         opened (the contact law is not conservative: positive when it kept energy, negative when it
         gave back more than it took), booked the same way.
-      - ``wall_contact_work`` (N W,) float64 J: work done on the springs (normal and tangential, the
+      - ``wall_contact_work`` (N W/M,) float64 J: work done on the springs (normal and tangential, the
         friction share taken out) of each block-wall contact since it closed: the energy it holds.
         (The block pairs keep theirs in :attr:`granwarp.contacts.Contacts.work`.)
       - ``wall_work`` (W,) float64 J: work of each wall on the blocks (``-wall_force . v_wall dt``).
       - ``step_counter`` (1,) int32: steps taken (counted on the device).
-      - ``plate_peak_force`` (1,) N: largest plate load so far; ``plate_work`` (1,) float64 J: work of
-        the plate on the blocks; ``stop_step`` (1,) int32: the step at which the plate load first
+      - Per world, (M,): ``plate_peak_force`` N: largest plate load so far; ``plate_work`` float64 J:
+        work of the plate on the blocks; ``stop_step`` int32: the step at which the plate load first
         reached ``model.plate_stop_force`` (-1: not yet).
     """
 
@@ -167,26 +185,29 @@ class State:
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
         self.block_wall_mask = wp.zeros(n, dtype=wp.int32, device=device)
-        self.wall_tangential = wp.zeros(n * model.wall_count, dtype=wp.vec3, device=device)
-        self.wall_normal_spring = wp.zeros(n * model.wall_count, dtype=wp.vec2, device=device)
+        self.wall_tangential = wp.zeros(n * model.world_wall_count, dtype=wp.vec3, device=device)
+        self.wall_normal_spring = wp.zeros(n * model.world_wall_count, dtype=wp.vec2, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
-        self.energy_broken = wp.zeros(1, dtype=wp.float64, device=device)
-        self.energy_friction = wp.zeros(1, dtype=wp.float64, device=device)
+        m = model.world_count
+        self.world_active = wp.ones(m, dtype=wp.int32, device=device)
+        self.energy_broken = wp.zeros(m, dtype=wp.float64, device=device)
+        self.energy_friction = wp.zeros(m, dtype=wp.float64, device=device)
         self.step_counter = wp.zeros(1, dtype=wp.int32, device=device)
-        self.plate_peak_force = wp.zeros(1, dtype=float, device=device)
-        self.plate_work = wp.zeros(1, dtype=wp.float64, device=device)
-        self.stop_step = wp.full(1, -1, dtype=wp.int32, device=device)
+        self.plate_peak_force = wp.zeros(m, dtype=float, device=device)
+        self.plate_work = wp.zeros(m, dtype=wp.float64, device=device)
+        self.stop_step = wp.full(m, -1, dtype=wp.int32, device=device)
         self.block_energy_damping = wp.zeros(n, dtype=wp.float64, device=device)
         self.block_work_damping_reference = wp.zeros(n, dtype=wp.float64, device=device)
         self.beam_energy_damping = wp.zeros(model.beam_count, dtype=wp.float64, device=device)
         self.block_energy_dashpot = wp.zeros(n, dtype=wp.float64, device=device)
         self.block_energy_contact_loss = wp.zeros(n, dtype=wp.float64, device=device)
-        self.wall_contact_work = wp.zeros(n * model.wall_count, dtype=wp.float64, device=device)
+        self.wall_contact_work = wp.zeros(n * model.world_wall_count, dtype=wp.float64, device=device)
         self.wall_work = wp.zeros(model.wall_count, dtype=wp.float64, device=device)
 
     #: per-run scalars, energy accumulators and the beams' damage (written only where it grows) that
     #: a step carries over from ``state_in`` when ``state_out`` is another State
     carried_names = (
+        "world_active",
         "beam_damage",
         "energy_broken",
         "energy_friction",
@@ -241,13 +262,15 @@ class State:
 
 class Control:
     """What the user drives: ``gravity`` (1,) vec3 m/s^2, ``wall_velocity`` (W,) vec3 m/s,
-    ``local_damping`` (Cundall's alpha, 0 = off)."""
+    ``local_damping`` (Cundall's alpha, 0 = off), ``world_step_limit`` (M,) int32: the steps each
+    world takes before it stops (a huge number: no limit; a plate run's ``plate.stop_displacement``)."""
 
     def __init__(self, model: Model):
         g = np.asarray(model.host.get("gravity", (0.0, 0.0, -9.81)), dtype=np.float32).reshape(1, 3)
         self.gravity = wp.array(g, dtype=wp.vec3, device=model.device)
         self.wall_velocity = wp.zeros(model.wall_count, dtype=wp.vec3, device=model.device)
         self.local_damping = float(model.host.get("local_damping", 0.0))
+        self.world_step_limit = wp.full(model.world_count, NO_STEP_LIMIT, dtype=wp.int32, device=model.device)
 
     def set_wall_velocity(self, wall: int, velocity):
         """Prescribe the velocity (m/s, vec3) of one wall (e.g. the pressure plate)."""

@@ -1,7 +1,8 @@
 """The explicit solver: one call of :meth:`Solver.step` advances a State by ``dt``.
 
 The step launches, in order: load reset, fragment rigid-body motion (for the contact dashpot), beams, block-wall contact, block-block contact (when a
-:class:`granwarp.Contacts` is given), integration, plate monitor (load, peak, work, stop trigger), wall motion. It allocates nothing and reads
+:class:`granwarp.Contacts` is given), integration, wall motion, plate monitor (load, peak, work, each world's stop). Each
+stage leaves the worlds that have stopped as they are (``State.world_active``). It allocates nothing and reads
 nothing back to the host, so a sequence of steps can be captured as a CUDA graph.
 """
 
@@ -13,6 +14,7 @@ from .fpu import flush_subnormals
 from .kernels.beam import launch_beam_forces
 from .kernels.fragment_motion import FragmentMotion
 from .kernels.integrate import launch_integrate
+from .kernels.loads import launch_reset_loads
 from .kernels.plate import launch_plate_monitor
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
 
@@ -55,10 +57,7 @@ class Solver:
         if state_out is not state_in:
             for name in state_in.carried_names:
                 wp.copy(getattr(state_out, name), getattr(state_in, name))
-        state_in.block_force.zero_()
-        state_in.block_torque.zero_()
-        state_in.wall_force.zero_()
-        state_in.measure_force.zero_()
+        launch_reset_loads(model, state_in)
         # fragments: the broad phase's labels (relabelled at each rebuild), else the grains
         label = contacts.broad.block_fragment if contacts is not None else model.block_grain_root
         self.fragments.update(model, state_in, label)
@@ -67,5 +66,5 @@ class Solver:
         if contacts is not None:
             contacts.collide_and_apply(model, state_in, state_out, dt, self.fragments)
         launch_integrate(model, state_in, state_out, control, dt)
-        launch_plate_monitor(model, state_in, state_out, control, dt)
         launch_advance_walls(model, state_in, state_out, control, dt)
+        launch_plate_monitor(model, state_in, state_out, control, dt)

@@ -233,7 +233,9 @@ def beam_forces_kernel(
     beam_softening_limit: wp.array(dtype=float),
     bond_friction: float,
     bond_moment_factor: float,
+    block_world: wp.array(dtype=wp.int32),
     # state in
+    world_active: wp.array(dtype=wp.int32),
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
@@ -256,6 +258,10 @@ def beam_forces_kernel(
     ij = beam_blocks[b]
     i = ij[0]
     j = ij[1]
+    world = block_world[i]
+    if world_active[world] == 0:  # a stopped world stays as it is
+        beam_intact_out[b] = 1
+        return
     q_i = block_orientation[i]
     q_j = block_orientation[j]
     q_m = beam_kinematics_frame(q_i, q_j)
@@ -292,7 +298,7 @@ def beam_forces_kernel(
         if stress[0] > beam_tensile_strength[b] or stress[1] > shear_strength:
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
-            wp.atomic_add(energy_broken, 0, wp.float64(beam_elastic_energy(elastic, dfm)))
+            wp.atomic_add(energy_broken, world, wp.float64(beam_elastic_energy(elastic, dfm)))
             return
     else:
         # softening: the damage follows the history maximum of the failure ratio
@@ -302,12 +308,12 @@ def beam_forces_kernel(
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
             held = beam_elastic_energy(damaged_loads(elastic, dfm.d[0], damage), dfm)
-            wp.atomic_add(energy_broken, 0, wp.float64(held))
+            wp.atomic_add(energy_broken, world, wp.float64(held))
             return
         if ratio > 1.0:
             grown = softening_damage(ratio, limit)
             if grown > damage:
-                wp.atomic_add(energy_broken, 0, wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
+                wp.atomic_add(energy_broken, world, wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
                 damage = grown
                 beam_damage_out[b] = damage
     beam_intact_out[b] = 1
@@ -412,6 +418,8 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
             model.beam_softening_limit,
             float(model.material.bond_friction),
             float(model.material.bond_moment_factor),
+            model.block_world,
+            state_in.world_active,
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,

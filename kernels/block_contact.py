@@ -102,7 +102,9 @@ def contact_filter_kernel(
     candidate_start: wp.array(dtype=wp.int32),
     block_count: int,
     contact_law: int,
+    block_world: wp.array(dtype=wp.int32),
     # state in
+    world_active: wp.array(dtype=wp.int32),
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
     block_fragment: wp.array(dtype=wp.int32),
@@ -127,6 +129,8 @@ def contact_filter_kernel(
         return
     i = candidate_owner[s]
     j = candidate_block[s]
+    if world_active[block_world[i]] == 0:  # a stopped world's contacts stay as they are
+        return
     x_i = block_rest_position[i] + block_displacement[i]
     x_j = block_rest_position[j] + block_displacement[j]
     reach = block_radius[i] + block_radius[j]
@@ -176,6 +180,7 @@ def make_block_contact_kernel(law: int):
         damping_ratio: float,
         friction: float,
         dt: float,
+        block_world: wp.array(dtype=wp.int32),
         # candidates
         candidate_block: wp.array(dtype=wp.int32),
         candidate_owner: wp.array(dtype=wp.int32),
@@ -215,6 +220,7 @@ def make_block_contact_kernel(law: int):
         s = active_slot[t]
         i = candidate_owner[s]
         j = candidate_block[s]
+        world = block_world[i]
         x_i = block_rest_position[i] + block_displacement[i]
         x_j = block_rest_position[j] + block_displacement[j]
         q_i = block_orientation[i]
@@ -287,10 +293,10 @@ def make_block_contact_kernel(law: int):
             wp.atomic_add(block_force, i, -load.force)
             wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
             wp.atomic_add(block_torque, i, -wp.cross(arm_i, load.force))
-            wp.atomic_add(stats, 0, 1.0)
-            wp.atomic_max(stats, 1, depth)
+            wp.atomic_add(stats, 2 * world, 1.0)
+            wp.atomic_max(stats, 2 * world + 1, depth)
             if load.friction_work > 0.0:
-                wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
             work[s] = work[s] + wp.float64(load.spring_work)
             wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
         else:
@@ -382,10 +388,10 @@ def make_block_contact_kernel(law: int):
             wp.atomic_add(block_force, i, -(elastic + rest))
             wp.atomic_add(block_torque, j, tau_j + push_tau_j + wp.cross(arm_j, rest))
             wp.atomic_add(block_torque, i, tau_i + push_tau_i - wp.cross(arm_i, rest))
-            wp.atomic_add(stats, 0, 1.0)
-            wp.atomic_max(stats, 1, law_w[3])
+            wp.atomic_add(stats, 2 * world, 1.0)
+            wp.atomic_max(stats, 2 * world + 1, law_w[3])
             if load.friction_work > 0.0:
-                wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
             work[s] = work[s] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
             wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
 
@@ -397,6 +403,21 @@ def make_block_contact_kernel(law: int):
 #: the pass-2 kernels by contact law (index: ``Model.contact_law``)
 BLOCK_CONTACT_KERNELS = (make_block_contact_kernel(COMMON_PLANE), make_block_contact_kernel(OVERLAP_VOLUME))
 block_contact_kernel = BLOCK_CONTACT_KERNELS[COMMON_PLANE]
+
+
+@wp.kernel
+def reset_stats_kernel(world_active: wp.array(dtype=wp.int32), stats: wp.array(dtype=float)):
+    """Zero the contact statistics ``stats`` (2 M,) of each world that still steps (a stopped world
+    keeps those of its last step)."""
+    w = wp.tid()
+    if world_active[w] != 0:
+        stats[2 * w] = 0.0
+        stats[2 * w + 1] = 0.0
+
+
+def launch_reset_stats(model, contacts, state):
+    """Zero ``contacts.stats`` of the worlds of ``state`` that still step."""
+    wp.launch(reset_stats_kernel, dim=model.world_count, inputs=[state.world_active], outputs=[contacts.stats], device=model.device)
 
 
 @wp.kernel
@@ -470,6 +491,8 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
             broad.candidate_start,
             model.block_count,
             model.contact_law,
+            model.block_world,
+            state_in.world_active,
             state_in.block_displacement,
             state_in.block_orientation,
             fragments.label,
@@ -490,6 +513,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
             model.contact_damping_ratio,
             model.contact_friction,
             float(dt),
+            model.block_world,
             broad.candidate_block,
             broad.candidate_owner,
             active_slot,

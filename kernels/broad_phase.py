@@ -183,6 +183,8 @@ def block_bounds_kernel(
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
     half_skin: float,
+    block_world: wp.array(dtype=wp.int32),
+    world_shift: wp.array(dtype=wp.vec3),
     # outputs
     block_lower: wp.array(dtype=wp.vec3),
     block_upper: wp.array(dtype=wp.vec3),
@@ -195,7 +197,8 @@ def block_bounds_kernel(
     """Expanded world boxes (m) of every block, centroids, extents, and the build snapshot.
 
     ``block_lower/upper`` (N,) vec3: box of the 4 world vertices minus / plus ``half_skin``;
-    ``block_center`` (N,) vec3: ``x0 + u``; ``block_extent`` (N,): largest half-extent of the box
+    ``block_center`` (N,) vec3: the hash-grid point, ``x0 + u`` shifted by its world's
+    ``world_shift`` (M,) vec3 (zero for world 0: the worlds lie apart in the grid); ``block_extent`` (N,): largest half-extent of the box
     from the centroid; ``max_extent[0]`` gets the maximum by ``atomic_max`` (zero it first);
     ``build_displacement`` / ``build_orientation`` (N,): copies of ``u`` and ``q``.
     """
@@ -217,7 +220,7 @@ def block_bounds_kernel(
     e = wp.max(d[0], wp.max(d[1], d[2]))
     block_lower[i] = lo
     block_upper[i] = hi
-    block_center[i] = c
+    block_center[i] = c + world_shift[block_world[i]]
     block_extent[i] = e
     wp.atomic_max(max_extent, 0, e)
     build_displacement[i] = u
@@ -228,6 +231,7 @@ def block_bounds_kernel(
 def candidate_kernel(
     # model
     block_grain: wp.array(dtype=wp.int32),
+    block_world: wp.array(dtype=wp.int32),
     block_vertex_ids: wp.array(dtype=wp.vec4i),
     block_beams: wp.array(dtype=wp.vec4i),
     beam_blocks: wp.array(dtype=wp.vec2i),
@@ -273,10 +277,11 @@ def candidate_kernel(
         if limit == 0:
             return
     count = int(0)
+    world = block_world[i]
     query = wp.hash_grid_query(grid, c, r)
     j = int(0)
     while wp.hash_grid_query_next(query, j):
-        if j > i:
+        if j > i and block_world[j] == world:  # no contact across worlds
             if boxes_overlap(lo_i, hi_i, block_lower[j], block_upper[j]):
                 if not pair_excluded(
                     i,
@@ -362,6 +367,8 @@ def launch_block_bounds(model, state, broad):
             state.block_displacement,
             state.block_orientation,
             float(0.5 * broad.skin),
+            model.block_world,
+            broad.world_shift,
         ],
         outputs=[
             broad.block_lower,
@@ -387,6 +394,7 @@ def launch_candidates(model, broad, beam_intact, mode):
         dim=model.block_count,
         inputs=[
             model.block_grain,
+            model.block_world,
             broad.block_vertex_ids,
             broad.block_beams,
             model.beam_blocks,

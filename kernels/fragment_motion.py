@@ -137,7 +137,7 @@ class FragmentMotion:
         self.velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.inv_inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
-        self.wall_energy = wp.zeros(max(n * model.wall_count, 1), dtype=float, device=dev)
+        self.wall_energy = wp.zeros(max(n * model.world_wall_count, 1), dtype=float, device=dev)
         self.contact_energy = wp.zeros(n, dtype=float, device=dev)
         #: labels of the last update (the broad phase's array, or the model's grain roots)
         self.label = model.block_grain_root
@@ -169,7 +169,7 @@ class FragmentMotion:
                 model.block_inv_mass,
                 model.block_inv_inertia,
                 label,
-                model.wall_count,
+                model.world_wall_count,
                 state.block_displacement,
                 state.block_orientation,
                 state.block_velocity,

@@ -75,14 +75,16 @@ def integrate_blocks_kernel(
     block_inv_inertia: wp.array(dtype=wp.mat33),
     block_rest_position: wp.array(dtype=wp.vec3),
     wall_normal: wp.array(dtype=wp.vec3),
-    plate: int,
-    base: int,
+    block_world: wp.array(dtype=wp.int32),
+    world_plate_wall: wp.array(dtype=wp.int32),
+    world_base_wall: wp.array(dtype=wp.int32),
     # control
     gravity: wp.array(dtype=wp.vec3),
     wall_velocity: wp.array(dtype=wp.vec3),
     local_damping: float,
     dt: float,
     # state in
+    world_active: wp.array(dtype=wp.int32),
     wall_position: wp.array(dtype=wp.vec3d),
     block_displacement_in: wp.array(dtype=wp.vec3),
     block_orientation_in: wp.array(dtype=wp.quat),
@@ -100,6 +102,16 @@ def integrate_blocks_kernel(
     block_work_damping_reference: wp.array(dtype=wp.float64),
 ):
     i = wp.tid()
+    world = block_world[i]
+    if world_active[world] == 0:  # a stopped world stays as it is
+        block_velocity_out[i] = block_velocity_in[i]
+        block_displacement_out[i] = block_displacement_in[i]
+        block_orientation_out[i] = block_orientation_in[i]
+        block_angular_momentum_out[i] = block_angular_momentum_in[i]
+        block_angular_velocity_out[i] = world_inverse_inertia_times(block_orientation_in[i], block_inv_inertia[i], block_angular_momentum_in[i])
+        return
+    plate = world_plate_wall[world]
+    base = world_base_wall[world]
     v = block_velocity_in[i]
     w = world_inverse_inertia_times(block_orientation_in[i], block_inv_inertia[i], block_angular_momentum_in[i])
     q = block_orientation_in[i]
@@ -153,12 +165,14 @@ def launch_integrate(model, state_in, state_out, control, dt):
             model.block_inv_inertia,
             model.block_rest_position,
             model.wall_normal,
-            int(getattr(model, "plate_wall", -1)),
-            int(getattr(model, "base_wall", -1)),
+            model.block_world,
+            model.world_plate_wall,
+            model.world_base_wall,
             control.gravity,
             control.wall_velocity,
             float(control.local_damping),
             float(dt),
+            state_in.world_active,
             state_in.wall_position,
             state_in.block_displacement,
             state_in.block_orientation,

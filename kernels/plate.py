@@ -1,8 +1,11 @@
-"""Plate stage: the load on the pressure plate, its peak, its work, and the stop-force trigger.
+"""Plate stage, the last of a step: each world's plate load, its peak, its work, and its stop.
 
-One thread per step, after the wall stage has summed ``wall_force``. Everything stays on the device
-(no host read in the step): the host reads ``stop_step`` once per chunk of steps and, when the
-load crossed ``stop_force`` inside the chunk, redoes the chunk up to that step.
+One thread per world, after the wall stage has summed ``wall_force`` and the walls moved. A world
+stops when its plate load first reaches ``Model.plate_stop_force`` (``State.stop_step`` takes the
+step) or once it took ``Control.world_step_limit`` steps: ``State.world_active`` turns 0, and from
+the next step on every stage leaves the world as it is. Everything stays on the device (no host
+read in the step): the host reads ``stop_step`` once per chunk of steps (a one-world run redoes the
+chunk up to the stop, so that it ends there).
 """
 
 import warp as wp
@@ -14,28 +17,40 @@ wp.set_module_options({"enable_backward": False})
 def plate_monitor_kernel(
     # model
     wall_normal: wp.array(dtype=wp.vec3),
-    plate: int,
+    world_plate_wall: wp.array(dtype=wp.int32),
     stop_force: float,
     dt: float,
     # state in
+    step_counter: wp.array(dtype=wp.int32),
     wall_force: wp.array(dtype=wp.vec3),
     wall_velocity: wp.array(dtype=wp.vec3),
+    world_step_limit: wp.array(dtype=wp.int32),
     # outputs (state)
-    step_counter: wp.array(dtype=wp.int32),
     plate_peak_force: wp.array(dtype=float),
     plate_work: wp.array(dtype=wp.float64),
     stop_step: wp.array(dtype=wp.int32),
+    world_active: wp.array(dtype=wp.int32),
 ):
+    """One thread per world that still steps: its plate's load, peak and work in this step (the
+    step numbered ``step_counter[0] + 1``), and its stop: the plate load reached ``stop_force``
+    (``stop_step`` takes the step) or the world took its ``world_step_limit`` steps."""
+    w = wp.tid()
+    if world_active[w] == 0:
+        return
     step = step_counter[0] + 1
-    step_counter[0] = step
-    # the blocks push the plate against its normal (which points into the domain)
-    load = -wp.dot(wall_force[plate], wall_normal[plate])
-    if load > plate_peak_force[0]:
-        plate_peak_force[0] = load
-    # work of the plate on the blocks: force of the plate on them (-wall_force) times its velocity
-    plate_work[0] = plate_work[0] + wp.float64(-wp.dot(wall_force[plate], wall_velocity[plate]) * dt)
-    if load >= stop_force and stop_step[0] < 0:
-        stop_step[0] = step
+    plate = world_plate_wall[w]
+    if plate >= 0:
+        # the blocks push the plate against its normal (which points into the domain)
+        load = -wp.dot(wall_force[plate], wall_normal[plate])
+        if load > plate_peak_force[w]:
+            plate_peak_force[w] = load
+        # work of the plate on the blocks: force of the plate on them (-wall_force) times its velocity
+        plate_work[w] = plate_work[w] + wp.float64(-wp.dot(wall_force[plate], wall_velocity[plate]) * dt)
+        if load >= stop_force and stop_step[w] < 0:
+            stop_step[w] = step
+            world_active[w] = 0
+    if step >= world_step_limit[w]:
+        world_active[w] = 0
 
 
 @wp.kernel
@@ -44,14 +59,14 @@ def count_step_kernel(step_counter: wp.array(dtype=wp.int32)):
 
 
 def launch_plate_monitor(model, state_in, state_out, control, dt):
-    """Update the step counter, and with a plate its load peak, work and the stop-force trigger."""
-    if model.plate_wall < 0:
-        wp.launch(count_step_kernel, dim=1, inputs=[state_out.step_counter], device=model.device)
-        return
+    """The last stage of a step: each world's plate load, peak, work and stop (by its plate load or
+    its step limit), then the step counter."""
     wp.launch(
         plate_monitor_kernel,
-        dim=1,
-        inputs=[model.wall_normal, model.plate_wall, model.plate_stop_force, float(dt), state_in.wall_force, control.wall_velocity],
-        outputs=[state_out.step_counter, state_out.plate_peak_force, state_out.plate_work, state_out.stop_step],
+        dim=model.world_count,
+        inputs=[model.wall_normal, model.world_plate_wall, model.plate_stop_force, float(dt), state_in.step_counter,
+                state_in.wall_force, control.wall_velocity, control.world_step_limit],
+        outputs=[state_out.plate_peak_force, state_out.plate_work, state_out.stop_step, state_out.world_active],
         device=model.device,
     )
+    wp.launch(count_step_kernel, dim=1, inputs=[state_out.step_counter], device=model.device)

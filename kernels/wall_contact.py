@@ -139,6 +139,7 @@ def make_wall_contact_kernel(law: int):
         wall_friction: wp.array(dtype=float),
         wall_stiffness: wp.array(dtype=float),
         wall_count: int,
+        block_world: wp.array(dtype=wp.int32),
         shear_ratio: float,
         damping_ratio: float,
         measure_wall: wp.array(dtype=wp.int32),
@@ -148,6 +149,7 @@ def make_wall_contact_kernel(law: int):
         dt: float,
         in_place: int,
         # state in
+        world_active: wp.array(dtype=wp.int32),
         block_displacement: wp.array(dtype=wp.vec3),
         block_orientation: wp.array(dtype=wp.quat),
         block_velocity: wp.array(dtype=wp.vec3),
@@ -180,6 +182,16 @@ def make_wall_contact_kernel(law: int):
         block_energy_contact_loss: wp.array(dtype=wp.float64),
     ):
         i = wp.tid()
+        world = block_world[i]
+        if world_active[world] == 0:  # a stopped world stays as it is
+            if in_place == 0:
+                wall_mask_out[i] = wall_mask_in[i]
+                for k in range(wall_count):
+                    slot = i * wall_count + k
+                    wall_tangential_out[slot] = wall_tangential_in[slot]
+                    wall_contact_work_out[slot] = wall_contact_work_in[slot]
+                    wall_normal_spring_out[slot] = wall_normal_spring_in[slot]
+            return
         x = block_rest_position[i] + block_displacement[i]
         radius = block_radius[i]
         mask_in = wall_mask_in[i]
@@ -188,8 +200,9 @@ def make_wall_contact_kernel(law: int):
         left = wp.float64(0.0)
         for k in range(wall_count):
             slot = i * wall_count + k
-            n = wall_normal[k]
-            p = wp.vec3(wall_position[k])
+            kw = world * wall_count + k  # the world's wall k
+            n = wall_normal[kw]
+            p = wp.vec3(wall_position[kw])
             had = (mask_in >> k) & 1
             if wp.dot(x - p, n) > radius:
                 left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
@@ -206,16 +219,16 @@ def make_wall_contact_kernel(law: int):
                 w = block_angular_velocity[i]
                 f = block_fragment[i]
                 arm = cp.point - x
-                v_rel = v + wp.cross(w, arm) - wall_velocity[k]
+                v_rel = v + wp.cross(w, arm) - wall_velocity[kw]
                 # dashpot on the fragment's rigid-body approach velocity, sized on its effective mass
-                v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+                v_damp = wp.dot(rigid_velocity(f, cp.point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[kw], n)
                 inv_m = inverse_point_mass(f, cp.point, n, frag_mass, frag_center, frag_inv_inertia)
-                spring = wall_stiffness[k] * cp.area * cp.depth
+                spring = wall_stiffness[kw] * cp.area * cp.depth
                 # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
                 # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
                 # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
                 stored = wall_normal_spring_in[slot]
-                stored_step = 0.5 * wall_stiffness[k] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
+                stored_step = 0.5 * wall_stiffness[kw] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
                 energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
                 load = contact_law(
@@ -224,24 +237,24 @@ def make_wall_contact_kernel(law: int):
                     cp.area,
                     v_rel,
                     wall_tangential_in[slot],
-                    wall_stiffness[k],
-                    shear_ratio * wall_stiffness[k],
+                    wall_stiffness[kw],
+                    shear_ratio * wall_stiffness[kw],
                     c,
                     v_damp,
-                    wall_friction[k],
+                    wall_friction[kw],
                     dt,
                 )
                 wall_tangential_out[slot] = load.tangential
                 wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
                 wp.atomic_add(block_force, i, load.force)
                 wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
-                wp.atomic_add(wall_force, k, -load.force)
+                wp.atomic_add(wall_force, kw, -load.force)
                 if load.friction_work > 0.0:
-                    wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                    wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
                 dashpot += load.dashpot_work
                 wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
                 for m in range(measure_count):
-                    if measure_wall[m] == k:
+                    if measure_wall[m] == kw:
                         offset = cp.point - measure_center[m]
                         offset = offset - wp.dot(offset, n) * n
                         if wp.length(offset) <= measure_radius[m]:
@@ -260,18 +273,18 @@ def make_wall_contact_kernel(law: int):
                 mask = mask | (1 << k)
                 law_w = overlap_spring(ov.volume, ov.depth, block_face_area[i])
                 # the vertices' pushes on the tet (N) and their torque about its centroid
-                push, _push_tau_wall, push_tau = depth_wrench(ov, wall_stiffness[k] * law_w[1], x, x)
+                push, _push_tau_wall, push_tau = depth_wrench(ov, wall_stiffness[kw] * law_w[1], x, x)
                 point = ov.centroid
                 v = block_velocity[i]
                 w = block_angular_velocity[i]
                 f = block_fragment[i]
                 arm = point - x
-                v_rel = v + wp.cross(w, arm) - wall_velocity[k]
-                v_damp = wp.dot(rigid_velocity(f, point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[k], n)
+                v_rel = v + wp.cross(w, arm) - wall_velocity[kw]
+                v_damp = wp.dot(rigid_velocity(f, point, frag_center, frag_velocity, frag_angular_velocity) - wall_velocity[kw], n)
                 inv_m = inverse_point_mass(f, point, n, frag_mass, frag_center, frag_inv_inertia)
-                spring = wall_stiffness[k] * law_w[0] * ov.area + wp.dot(push, n)  # both along the wall's normal
-                depth = spring / (wall_stiffness[k] * ov.area)  # equivalent overlap (m): kn A depth = the spring's normal force
-                potential = wall_stiffness[k] * law_w[2]
+                spring = wall_stiffness[kw] * law_w[0] * ov.area + wp.dot(push, n)  # both along the wall's normal
+                depth = spring / (wall_stiffness[kw] * ov.area)  # equivalent overlap (m): kn A depth = the spring's normal force
+                potential = wall_stiffness[kw] * law_w[2]
                 stored = wall_normal_spring_in[slot]
                 stored_step = potential - stored[0]
                 energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
@@ -282,15 +295,15 @@ def make_wall_contact_kernel(law: int):
                     ov.area,
                     v_rel,
                     wall_tangential_in[slot],
-                    wall_stiffness[k],
-                    shear_ratio * wall_stiffness[k],
+                    wall_stiffness[kw],
+                    shear_ratio * wall_stiffness[kw],
                     c,
                     v_damp,
-                    wall_friction[k],
+                    wall_friction[kw],
                     dt,
                 )
                 # the spring as the potential's exact wrench, the rest (dashpot, tangential spring) at the centroid
-                f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[k] * law_w[0], x, x)
+                f_e, _tau_wall, tau = overlap_wrench(ov, wall_stiffness[kw] * law_w[0], x, x)
                 rest = (load.normal_force - spring) * n + load.tangential_force
                 force = f_e + push + rest
                 tau = tau + push_tau
@@ -298,13 +311,13 @@ def make_wall_contact_kernel(law: int):
                 wall_normal_spring_out[slot] = wp.vec2(potential, depth)
                 wp.atomic_add(block_force, i, force)
                 wp.atomic_add(block_torque, i, tau + wp.cross(arm, rest))
-                wp.atomic_add(wall_force, k, -force)
+                wp.atomic_add(wall_force, kw, -force)
                 if load.friction_work > 0.0:
-                    wp.atomic_add(energy_friction, 0, wp.float64(load.friction_work))
+                    wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
                 dashpot += load.dashpot_work
                 wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
                 for m in range(measure_count):
-                    if measure_wall[m] == k:
+                    if measure_wall[m] == kw:
                         offset = ov.point - measure_center[m]
                         offset = offset - wp.dot(offset, n) * n
                         if wp.length(offset) <= measure_radius[m]:
@@ -343,7 +356,8 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             model.wall_normal,
             model.wall_friction,
             model.wall_stiffness,
-            model.wall_count,
+            model.world_wall_count,
+            model.block_world,
             model.contact_shear_stiffness / model.contact_normal_stiffness,
             model.contact_damping_ratio,
             model.measure_wall,
@@ -352,6 +366,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             model.measure_count,
             float(dt),
             int(state_in is state_out),
+            state_in.world_active,
             state_in.block_displacement,
             state_in.block_orientation,
             state_in.block_velocity,
@@ -389,6 +404,8 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
 
 @wp.kernel
 def advance_walls_kernel(
+    wall_world: wp.array(dtype=wp.int32),
+    world_active: wp.array(dtype=wp.int32),
     wall_position_in: wp.array(dtype=wp.vec3d),
     wall_velocity: wp.array(dtype=wp.vec3),
     wall_force: wp.array(dtype=wp.vec3),
@@ -397,6 +414,9 @@ def advance_walls_kernel(
     wall_work: wp.array(dtype=wp.float64),
 ):
     k = wp.tid()
+    if world_active[wall_world[k]] == 0:  # a stopped world's walls stay
+        wall_position_out[k] = wall_position_in[k]
+        return
     v = wall_velocity[k]
     wall_position_out[k] = wall_position_in[k] + wp.vec3d(v) * wp.float64(dt)
     # work of the wall on the blocks: their force on it is wall_force, the wall moves v dt
@@ -411,7 +431,7 @@ def launch_advance_walls(model, state_in, state_out, control, dt):
     wp.launch(
         advance_walls_kernel,
         dim=model.wall_count,
-        inputs=[state_in.wall_position, control.wall_velocity, state_in.wall_force, float(dt)],
+        inputs=[model.wall_world, state_in.world_active, state_in.wall_position, control.wall_velocity, state_in.wall_force, float(dt)],
         outputs=[state_out.wall_position, state_out.wall_work],
         device=model.device,
     )
