@@ -19,6 +19,7 @@ from .builder import Material, ModelBuilder
 from .config import load_config
 from .contact import common_plane, plane_contact
 from .contacts import Contacts
+from .ensemble import Ensemble, EnsembleResult
 from .errors import ConfigError, GranwarpError, MeshError
 from .fragments import find_fragments, sieve
 from .mesh import TetMesh, instance_grains, load_mesh, mesh_sphere, random_quaternions
@@ -27,6 +28,7 @@ from .output import read_history
 from .scene import Scene, build_scene
 from .simulation import RunResult, Simulation, resume_simulation
 from .solver import Solver
+from .worlds import world_model, world_state
 
 __all__ = [
     "__version__",
@@ -34,6 +36,8 @@ __all__ = [
     "ConfigError",
     "Contacts",
     "Control",
+    "Ensemble",
+    "EnsembleResult",
     "GranwarpError",
     "Material",
     "MeshError",
@@ -56,4 +60,6 @@ __all__ = [
     "resume_simulation",
     "read_history",
     "sieve",
+    "world_model",
+    "world_state",
 ]

@@ -106,6 +106,11 @@ class ModelBuilder:
         self._world_base = []
         self._world_seed = []
 
+    @property
+    def grain_count(self) -> int:
+        """Grains added so far (the global id of the next grain)."""
+        return self._grain_offset
+
     # ------------------------------------------------------------------ input
     def begin_world(self, strength_seed=None):
         """Start the next world of an ensemble: the grains, walls, plate and measuring points added

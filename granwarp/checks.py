@@ -99,6 +99,16 @@ def integer_ge(low):
     return check
 
 
+def seed_list(v, key):
+    """A non-empty list of distinct integers >= 0."""
+    if not isinstance(v, (list, tuple)) or not v:
+        raise ConfigError(f"{key} must be a non-empty list of seeds, integers >= 0 (got {v!r})")
+    seeds = [integer_ge(0)(x, f"{key}[{k}]") for k, x in enumerate(v)]
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{key} lists a seed twice (got {seeds}): each world needs its own")
+    return seeds
+
+
 def string(v, key):
     if not isinstance(v, str):
         raise ConfigError(f"{key} must be a string (got {v!r})")

@@ -32,6 +32,7 @@ from .checks import (
     positive,
     positive_or_list,
     restitution,
+    seed_list,
     setting,
     string,
     unit_interval,
@@ -150,6 +151,20 @@ class PackingConfig:
 
 
 @dataclass(kw_only=True)
+class EnsembleConfig:
+    """Realisations of the scene stepped side by side as the worlds of one model (one launch per stage for all)."""
+
+    count: int | None = setting(None, optional(integer_ge(1)), "", "number of worlds; world k runs with simulation.seed + k (orientations, packing, bond strengths)")
+    seeds: list | None = setting(None, optional(seed_list), "", "the worlds' seeds, instead of count")
+
+    def world_seeds(self, seed: int) -> list:
+        """The seeds of the worlds for the base ``simulation.seed``."""
+        if self.seeds is not None:
+            return list(self.seeds)
+        return [seed + k for k in range(self.count)]
+
+
+@dataclass(kw_only=True)
 class WallConfig:
     """An infinite plane; blocks stay on the side its normal points to."""
 
@@ -181,6 +196,7 @@ class Config:
     container: ContainerConfig | None = None
     plate: PlateConfig | None = None
     packing: PackingConfig | None = None
+    ensemble: EnsembleConfig | None = None
     walls: list[WallConfig] = field(default_factory=list)
     measuring_points: list[MeasuringPointConfig] = field(default_factory=list)
 
@@ -201,9 +217,10 @@ SECTIONS = {
     "container": ContainerConfig,
     "plate": PlateConfig,
     "packing": PackingConfig,
+    "ensemble": EnsembleConfig,
 }
 #: sections that may be left out entirely (None when absent)
-OPTIONAL_SECTIONS = ("container", "plate", "packing")
+OPTIONAL_SECTIONS = ("container", "plate", "packing", "ensemble")
 #: arrays of tables: name -> dataclass of one entry
 TABLE_ARRAYS = {"walls": WallConfig, "measuring_points": MeasuringPointConfig}
 
@@ -319,6 +336,10 @@ def _cross_check(cfg: Config):
             k = "xyz".index(pl.axis)
             if not box.lower[k] < pl.position:
                 raise ConfigError(f"plate.position ({pl.position:g} m) must lie above container.lower[{k}]")
+    ens = cfg.ensemble
+    if ens is not None:
+        if (ens.count is None) == (ens.seeds is None):
+            raise ConfigError("[ensemble] needs one of ensemble.count (worlds with seeds simulation.seed + k) or ensemble.seeds (a list)")
     wall_names = {w.name for w in cfg.walls if w.name} | ({"base"} if box is not None else set())
     seen = set()
     for k, mp in enumerate(cfg.measuring_points):

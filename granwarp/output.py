@@ -46,9 +46,14 @@ RUN_FILES = (
     "sieve_by_height.csv",
     "sieve.png",
     "load_displacement.png",
+    "ensemble.csv",
+    "ensemble_summary.json",
+    "ensemble_load_displacement.png",
 )
-#: folders ``granwarp run`` writes in its ``--out`` folder
+#: folders ``granwarp run`` writes in its ``--out`` folder (an ensemble's worlds: ``world_000``, ...)
 RUN_FOLDERS = ("frames",)
+#: glob pattern of an ensemble's world folders
+WORLD_FOLDERS = "world_[0-9][0-9][0-9]"
 #: folders of the commands that read a run (``granwarp render``, ``granwarp sieve``), glob patterns
 DERIVED_FOLDERS = ("render", "sieve_frame_*")
 
@@ -349,7 +354,7 @@ def run_outputs(folder) -> list[Path]:
         p = folder / name
         if p.exists() or p.is_symlink():
             found.add(p)
-    for pattern in DERIVED_FOLDERS:
+    for pattern in DERIVED_FOLDERS + (WORLD_FOLDERS,):
         found.update(p for p in folder.glob(pattern) if p.is_dir() and not p.is_symlink())
     stems = tuple(f".{n}." for n in RUN_FILES) + tuple(f".{n.rsplit('.', 1)[0]}." for n in RUN_FILES) + (".granwarp-probe.",)
     found.update(p for p in folder.glob(".*.tmp*") if p.is_file() and p.name.startswith(stems))
@@ -359,7 +364,8 @@ def run_outputs(folder) -> list[Path]:
 def holds_run(folder) -> list[str]:
     """Names of the run files and folders in ``folder`` (empty when it holds no run)."""
     folder = Path(folder)
-    return [n for n in RUN_FILES + RUN_FOLDERS if (folder / n).exists() or (folder / n).is_symlink()]
+    found = [n for n in RUN_FILES + RUN_FOLDERS if (folder / n).exists() or (folder / n).is_symlink()]
+    return found + sorted(p.name for p in folder.glob(WORLD_FOLDERS) if p.is_dir()) if folder.is_dir() else found
 
 
 def check_run_folder(out, overwrite=False, keep=(), option="--out") -> Path:

@@ -133,3 +133,36 @@ def plot_load_displacement(history: dict, path, title: str = "") -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_ensemble_load_displacement(histories: list, path, title: str = "") -> None:
+    """Write the load-displacement picture of an ensemble: every world's plate force (kN) against its
+    plate displacement (mm), and the mean with the band of +- one standard deviation on a common grid."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    travel = [np.asarray(h["plate_displacement"], dtype=np.float64) * 1e3 for h in histories]
+    force = [np.asarray(h["plate_force"], dtype=np.float64) * 1e-3 for h in histories]
+    for k, (x, y) in enumerate(zip(travel, force)):
+        ax.plot(x, y, color="0.6", lw=0.6, label="worlds" if k == 0 else None)
+    top = max(float(np.nanmax(x)) for x in travel)
+    grid = np.linspace(0.0, top, 400)
+    rows = np.array([np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in zip(travel, force)])
+    with np.errstate(invalid="ignore"):
+        count = np.isfinite(rows).sum(axis=0)
+        mean = np.nanmean(np.where(count > 0, rows, 0.0), axis=0)
+        std = np.nanstd(np.where(count > 0, rows, 0.0), axis=0)
+    ax.fill_between(grid, mean - std, mean + std, color="C0", alpha=0.25, label="mean +- std")
+    ax.plot(grid, mean, color="C0", lw=1.5, label=f"mean of {len(histories)}")
+    ax.set_xlabel("plate displacement (mm)")
+    ax.set_ylabel("plate force (kN)")
+    ax.set_title(title or "load-displacement")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())

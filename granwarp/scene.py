@@ -38,7 +38,8 @@ class Scene:
     - ``material_source``: where the beam parameters came from, ``{"stiffness": ..., "strength": ...}``
       (:func:`granwarp.calibration.cache.resolve_material`).
     - ``deposit``: the deposit's figures (dict, None without ``[packing]``).
-    - ``grain_diameter`` (G,) m: the grains' nominal diameters.
+    - ``grain_diameter`` (G,) m: the grains' nominal diameters (of every world, in world order).
+    - ``world_deposits``: each world's deposit figures (one entry per world; ``deposit`` is world 0's).
     """
 
     model: object
@@ -46,6 +47,7 @@ class Scene:
     material_source: dict = field(default_factory=dict)
     deposit: dict | None = None
     grain_diameter: np.ndarray | None = None
+    world_deposits: list = field(default_factory=list)
 
 
 def grain_layout(cfg: Config):
@@ -130,20 +132,25 @@ def _per_grain(value, count):
     return np.broadcast_to(arr, (count, 3)) if arr.ndim == 1 else arr
 
 
-def build_scene(cfg: Config, device: str) -> Scene:
-    """Build the :class:`Scene` of a resolved configuration on ``device``.
+def world_config(cfg: Config, seed: int) -> Config:
+    """The configuration of one world of an ensemble: ``cfg`` with ``simulation.seed = seed`` and no
+    ``[ensemble]`` (the single run the world reproduces)."""
+    out = copy.deepcopy(cfg)
+    out.simulation.seed = int(seed)
+    out.ensemble = None
+    return out
 
-    Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
-    (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``); ``model.plate_wall``
-    and ``model.base_wall`` index them (-1 when absent)."""
-    points, tets, tet_grain, representatives, layout = build_grains(cfg)
-    sim = cfg.simulation
-    material, material_source = resolve_material(cfg)  # beam parameters left unset come from the calibration cache
-    builder = ModelBuilder(material, gravity=sim.gravity)
-    builder.mass_scaling = sim.mass_scaling
-    builder.local_damping = sim.damping
-    builder.spectrum_grains = representatives  # all grains of one diameter are instances of one template
-    builder.strength_seed = sim.seed  # the Weibull bond strengths (material.weibull_modulus)
+
+def world_seeds(cfg: Config) -> list:
+    """The seeds of the worlds of ``cfg``: ``[simulation.seed]`` without an ``[ensemble]``."""
+    return cfg.ensemble.world_seeds(cfg.simulation.seed) if cfg.ensemble is not None else [cfg.simulation.seed]
+
+
+def _add_world(builder: ModelBuilder, cfg: Config, grains) -> None:
+    """Add one world's grains (``grains``: what :func:`build_grains` returned for ``cfg``), walls,
+    container, plate and measuring points to ``builder``, after checking its layout."""
+    points, tets, tet_grain, _, layout = grains
+    first_wall = len(builder.walls)
     count = int(tet_grain.max()) + 1
     builder.add_grains(
         points,
@@ -171,16 +178,46 @@ def build_scene(cfg: Config, device: str) -> Scene:
                 'raise it or use "auto"'
             )
         builder.add_plate(axis, position, plate.friction, stiffness=plate.stiffness, stop_force=plate.stop_force)
-    check_scene(points, tets, tet_grain, layout, [(w.name, w.point, w.normal) for w in builder.walls],
+    walls = builder.walls[first_wall:]
+    check_scene(points, tets, tet_grain, layout, [(w.name, w.point, w.normal) for w in walls],
                 named=cfg.packing is None, container=BOX_WALL_NAMES if box is not None else ())
-    names = [w.name for w in builder.walls]
+    names = [w.name for w in walls]
     for mp in cfg.measuring_points:
-        builder.add_measuring_point(names.index(mp.wall), mp.center, mp.radius, mp.name)
+        builder.add_measuring_point(first_wall + names.index(mp.wall), mp.center, mp.radius, mp.name)
+
+
+def build_scene(cfg: Config, device: str) -> Scene:
+    """Build the :class:`Scene` of a resolved configuration on ``device``.
+
+    Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
+    (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``); ``model.plate_wall``
+    and ``model.base_wall`` index them (-1 when absent). With an ``[ensemble]`` every world is the
+    scene of its seed (:func:`world_config`), built in world order, each with its own walls."""
+    sim = cfg.simulation
+    seeds = world_seeds(cfg)
+    check_block_budget(cfg)
+    worlds = [build_grains(world_config(cfg, seed)) for seed in seeds]
+    material, material_source = resolve_material(cfg)  # beam parameters left unset come from the calibration cache
+    builder = ModelBuilder(material, gravity=sim.gravity)
+    builder.mass_scaling = sim.mass_scaling
+    builder.local_damping = sim.damping
+    representatives = []
+    for k, (seed, grains) in enumerate(zip(seeds, worlds)):
+        if k:
+            builder.begin_world(strength_seed=seed)
+        else:
+            builder.strength_seed = seed  # the Weibull bond strengths (material.weibull_modulus)
+        # all grains of one diameter are instances of one template: their beam spectra are one
+        representatives += [builder.grain_count + r for r in grains[3]]
+        _add_world(builder, world_config(cfg, seed), grains)
+    builder.spectrum_grains = representatives
     model = builder.finalize(device)
     resolved = copy.deepcopy(cfg)
     for name in MATERIAL_FIELDS:
         setattr(resolved.material, name, getattr(material, name))
-    return Scene(model, resolved, material_source, layout["deposit"], np.asarray(layout["diameters"], dtype=np.float64))
+    deposits = [g[4]["deposit"] for g in worlds]
+    diameters = np.concatenate([np.asarray(g[4]["diameters"], dtype=np.float64) for g in worlds])
+    return Scene(model, resolved, material_source, deposits[0], diameters, deposits)
 
 
 def build_model(cfg: Config, device: str):

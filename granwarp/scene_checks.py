@@ -138,6 +138,10 @@ def check_block_budget(cfg: dict) -> int:
     """Refuse (:class:`ConfigError`, one line) a configuration whose estimated block count exceeds
     ``simulation.max_blocks``; returns the estimate. Takes milliseconds: nothing is meshed."""
     blocks, how = estimate_blocks(cfg)
+    ens = getattr(cfg, "ensemble", None)
+    if ens is not None:
+        worlds = len(ens.world_seeds(cfg.simulation.seed))
+        blocks, how = blocks * worlds, f"{how}, times {worlds} worlds"
     limit = cfg.simulation.max_blocks
     if limit == "auto":
         limit, why = default_max_blocks(cfg.simulation.device)

@@ -39,6 +39,7 @@ from .crush import PlateRig
 from .diagnostics import energy_reference
 from .errors import ConfigError, GranwarpError
 from .fpu import flush_subnormals
+from .model import NO_STEP_LIMIT
 from .progress import Progress
 from .recorder import Recorder
 from .scene import build_scene, choose_dt
@@ -87,6 +88,9 @@ class Simulation:
         #: where the beam parameters came from, and the deposit's figures (None without a deposit)
         self.material_source = scene.material_source
         self.deposit = scene.deposit
+        #: the scene's per-world figures: deposits (one per world) and the grains' diameters (G,) m
+        self.world_deposits = scene.world_deposits
+        self.grain_diameter = scene.grain_diameter
         self.dt = choose_dt(cfg, self.model)
         self.solver = Solver(self.model)
         self.state = self.model.state()  # with the grains' initial velocities
@@ -105,7 +109,11 @@ class Simulation:
         self._use_graph = bool(cfg.simulation.cuda_graph) and self.model.device.is_cuda
         self._graph = None
         self._graph_key = None
-        self._stop_watch = self.model.plate_stop_force < 1.0e38
+        # an ensemble reads its worlds' stops after every chunk (each world freezes on the device)
+        self._stop_watch = self.model.plate_stop_force < 1.0e38 or self.model.world_count > 1
+        if self.model.world_count > 1 and self.rig.active and cfg.plate.stop_displacement is not None:
+            travel = self.rig.steps_to_travel(cfg.plate.stop_displacement, self.dt)
+            self.control.world_step_limit.fill_(max(1, min(travel, NO_STEP_LIMIT)))
         self._backup = self.model.state()
         #: steps a chunk may take before the skin (and the stop force) is checked
         self._chunk_limit = 64
@@ -203,9 +211,13 @@ class Simulation:
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
     def _set_plate_speed(self, speed: float):
+        """Set every world's plate to move at ``speed`` (m/s) along its normal."""
         if self._plate_speed_stale or speed != self.rig.current_speed:
-            plate = self.model.plate_wall
-            self.control.set_wall_velocity(plate, self.model.host["wall_normal"][plate] * speed)
+            plates = self.model.host["world_plate_wall"]
+            plates = plates[plates >= 0]
+            v = self.control.wall_velocity.numpy()
+            v[plates] = self.model.host["wall_normal"][plates] * speed
+            self.control.wall_velocity.assign(v)
             self.rig.current_speed = speed
             self._plate_speed_stale = False
 
@@ -264,7 +276,11 @@ class Simulation:
                 self.redos += 1
                 self._chunk_limit = max(1, n // 2)
                 continue
-            if self._stop_watch:
+            if self._stop_watch and self.model.world_count > 1:
+                # each world froze at its own stop on the device: the ensemble stops with the last
+                if not self.state.world_active.numpy().any():
+                    self.stopped = True
+            elif self._stop_watch:
                 stop = int(self.state.stop_step.numpy()[0])
                 if stop >= 0:
                     # redo the chunk up to the first step whose load reached stop_force
@@ -297,6 +313,28 @@ class Simulation:
                 break
         return done
 
+    def _stops_on_travel(self) -> bool:
+        """True when ``plate.stop_displacement`` ends the run before ``simulation.duration``."""
+        plate = self.cfg.plate
+        if not self.rig.active or plate.stop_displacement is None:
+            return False
+        return self.rig.steps_to_travel(plate.stop_displacement, self.dt) <= math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)
+
+    def total_steps(self) -> int:
+        """Steps of the whole run: ``simulation.duration``, or fewer to ``plate.stop_displacement``."""
+        total = max(1, int(math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)))
+        if self._stops_on_travel():
+            total = max(1, self.rig.steps_to_travel(self.cfg.plate.stop_displacement, self.dt))
+        return total
+
+    def history_every(self) -> int:
+        """Steps between history rows (``simulation.output_interval``, default a hundredth of the duration)."""
+        sim = self.cfg.simulation
+        if sim.output_interval is not None or self._history_every is None:
+            interval = sim.output_interval or sim.duration / 100.0
+            self._history_every = max(1, int(round(interval / self.dt)))
+        return self._history_every
+
     def _save(self):
         self._backup.assign(self.state)
         if self.contacts is not None:
@@ -322,15 +360,13 @@ class Simulation:
         never change where the contact chunks end (see :mod:`granwarp.checkpoint`).
         """
         cfg, model = self.cfg, self.model
+        if model.world_count > 1:
+            raise GranwarpError("this simulation holds an ensemble: run it with granwarp.Ensemble (granwarp run does)")
         sim = cfg.simulation
         dt = self.dt
-        total = max(1, int(math.ceil(sim.duration / dt - 1e-9)))
-        stop_reason = "duration"
+        total = self.total_steps()
+        stop_reason = "stop_displacement" if self._stops_on_travel() else "duration"
         plate = cfg.plate
-        if self.rig.active and plate.stop_displacement is not None:
-            travel = self.rig.steps_to_travel(plate.stop_displacement, dt)
-            if travel <= total:
-                total, stop_reason = max(1, travel), "stop_displacement"
         self._total_steps = total
         if self.resumed and self.stopped:
             peak = float(self.state.plate_peak_force.numpy()[0])
@@ -341,6 +377,7 @@ class Simulation:
                 )
             self.stopped = False
             self.state.stop_step.fill_(-1)
+            self.state.world_active.fill_(1)
         if self.resumed and self.step_count >= total and stop_reason == "stop_displacement":
             raise ConfigError(
                 f"the plate already travelled plate.stop_displacement = {plate.stop_displacement:g} m "
@@ -351,10 +388,7 @@ class Simulation:
                 f"simulation.duration = {sim.duration:g} s: the run already reached t = {self.time:.6g} s "
                 f"(step {self.step_count}); pass --set simulation.duration=... beyond it to go on"
             )
-        if sim.output_interval is not None or self._history_every is None:
-            interval = sim.output_interval or sim.duration / 100.0
-            self._history_every = max(1, int(round(interval / dt)))
-        every = self._history_every
+        every = self.history_every()
         frames = cfg.output.frames
         frame_every = _on_grid(total / frames, every) if frames else 0
         interval = cfg.output.checkpoint_interval

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .. import output
 from ..config import load_config
+from ..ensemble import Ensemble
 from ..errors import GranwarpError
 from ..output import check_run_folder, clear_run_outputs
 from ..simulation import Simulation, resume_simulation
@@ -93,6 +94,12 @@ def _start(args, overrides):
             if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
                 raise GranwarpError("run --resume DIR writes into DIR: leave out --out (or give the same folder)")
             sim = resume_simulation(args.resume, overrides, quiet=args.quiet)
+        elif cfg.ensemble is not None:
+            ensemble = Ensemble(cfg, out_dir=args.out, quiet=args.quiet)
+            if args.overwrite:
+                clear_run_outputs(args.out)
+            stop.sim = ensemble.sim
+            return _run_ensemble(ensemble, args)
         else:
             sim = Simulation(cfg, out_dir=args.out, quiet=args.quiet)
             if args.overwrite:
@@ -106,6 +113,31 @@ def _mute(sim):
     missing-matplotlib notice) before they are given."""
     output._MPL_WARNED = True
     sim.rig.warned = True
+
+
+def _run_ensemble(ensemble, args):
+    sim = ensemble.sim
+    if args.quiet:
+        _mute(sim)
+        for world in ensemble.worlds:
+            world.rig.warned = True
+    else:
+        m = sim.model
+        print(
+            f"granwarp: ensemble of {m.world_count} worlds: {m.block_count} blocks, {m.beam_count} beams, "
+            f"{m.grain_count} grains on {m.device}; dt {sim.dt:.3g} s (critical {m.dt_critical:.3g} s)",
+            file=sys.stderr,
+        )
+    result = ensemble.run()
+    if result.interrupted:
+        print(f"granwarp: interrupted at step {sim.step_count}: the worlds' outputs so far are in {result.out_dir} "
+              "(an ensemble cannot be resumed yet)", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        s = result.summary
+        print(f"granwarp: done: {s['world_count']} worlds, {s['steps']} steps, {s['tet_steps_per_second']:.3g} tet-steps/s; "
+              f"outputs in {result.out_dir}", file=sys.stderr)
+    return 0
 
 
 def _run(sim, args):

@@ -1,0 +1,164 @@
+"""Ensembles: realisations of a scene as the worlds of one model, each world the single run of its seed."""
+
+import json
+
+import numpy as np
+import pytest
+from helpers import CRUSH, DEVICES
+
+import granwarp as gw
+from granwarp.cli import main
+from granwarp.ensemble import interval, t975
+from granwarp.model import State
+
+# the reduced crush with weak brittle bonds and a fast plate: beams break within a few hundred steps
+# and each seed's grains reach the 700 N stop load at their own step (about 800, 1300 and 1600)
+FAST_CRUSH = [
+    "simulation.duration=0.006",
+    "simulation.dt=2.0e-7",
+    "simulation.output_interval=1.0e-4",
+    "material.unbreakable=false",
+    "material.tensile_strength=3.0e4",
+    "material.shear_strength=9.0e4",
+    "material.fracture_energy=0",
+    "plate.velocity=0.5",
+    "plate.stop_force=700.0",
+]
+
+#: summary keys that are not results of the physics: timing, and the ensemble's shared contact
+#: bookkeeping (its skin and rebuilds follow all worlds) and critical step (the smallest of them)
+NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_redos", "contact_skin", "dt_critical", "seed"}
+
+
+def _config(tmp_path, overrides):
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    return gw.load_config(path, overrides=FAST_CRUSH + list(overrides))
+
+
+@pytest.mark.parametrize("device", ["cpu"])  # bit-identity holds where atomics add in a fixed order
+def test_worlds_match_single_runs_bit_for_bit(tmp_path, device):
+    """Check that each world of a 3-world crush ensemble equals the single run of its seed to the bit: history, summary, fragments and the final state."""
+    ensemble = gw.Ensemble(_config(tmp_path, ["ensemble.count=3", "simulation.seed=4"]), out_dir=tmp_path / "ens", device=device)
+    result = ensemble.run()
+    stops = []
+    for k in range(3):
+        sim = gw.Simulation(_config(tmp_path, [f"simulation.seed={4 + k}"]), out_dir=tmp_path / f"single_{k}", device=device)
+        single = sim.run().summary
+        world = tmp_path / "ens" / f"world_{k:03d}"
+        a, b = gw.read_history(world / "history.csv"), gw.read_history(tmp_path / f"single_{k}" / "history.csv")
+        assert list(a) == list(b)
+        for column in b:
+            assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
+        mine = json.loads((world / "summary.json").read_text())
+        assert mine["seed"] == 4 + k
+        for key, value in single.items():
+            if key not in NOT_COMPARED:
+                assert mine[key] == value, f"world {k}: {key}"
+        assert (world / "fragments.csv").read_bytes() == (tmp_path / f"single_{k}" / "fragments.csv").read_bytes()
+        view = gw.world_state(ensemble.sim.model, ensemble.sim.state, k)
+        for name in State.array_names:
+            if name == "step_counter":
+                continue
+            x, y = getattr(view, name).numpy(), getattr(sim.state, name).numpy()
+            assert x.tobytes() == y.tobytes(), f"world {k}: {name}"
+        stops.append(single["steps"])
+        assert single["stop_reason"] == "stop_force" and single["broken_beams"] > 0
+    # the worlds stopped at different steps: the stopped ones stood still while the others went on
+    assert len(set(stops)) == 3
+    assert result.summary["world_count"] == 3 and result.summary["seeds"] == [4, 5, 6]
+    assert result.summary["figures"]["steps"]["values"] == stops
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_worlds_never_touch(device):
+    """Check that two worlds holding the same grain at the same place have no candidate pair between them, and that a step leaves them equal."""
+    from granwarp.mesh import mesh_sphere
+
+    mesh = mesh_sphere(0.02, 0.008)
+    builder = gw.ModelBuilder(gw.Material(unbreakable=True))
+    for w in range(2):
+        if w:
+            builder.begin_world()
+        # every tet a grain of its own: loose neighbours, candidate pairs within each world
+        builder.add_grains(mesh.points, mesh.tets, np.arange(len(mesh.tets)))
+        builder.add_wall((0.0, 0.0, -0.0101), (0.0, 0.0, 1.0))
+    model = builder.finalize(device)
+    assert model.world_count == 2 and model.wall_count == 2 and model.world_wall_count == 1
+    contacts = gw.Contacts(model)
+    state = model.state()
+    contacts.build(state)
+    owner = contacts.broad.candidate_owner.numpy()[: contacts.broad.total]
+    partner = contacts.broad.candidate_block.numpy()[: contacts.broad.total]
+    world = model.host["block_world"]
+    assert contacts.broad.total > 0 and np.all(world[owner] == world[partner])
+    solver, control = gw.Solver(model), model.control()
+    for _ in range(20):
+        solver.step(state, state, control, contacts, 0.5 * model.dt_critical)
+    # the two worlds fall onto their floors the same way (nothing pushes one against the other)
+    u = state.block_displacement.numpy()
+    n = model.block_count // 2
+    assert np.abs(u[:n]).max() > 0.0
+    np.testing.assert_allclose(u[:n], u[n:], rtol=0.0, atol=1e-6 * np.abs(u).max())
+
+
+def test_builder_refuses_worlds_with_different_walls():
+    """Check that worlds with different walls are refused with one line naming the cause."""
+    from granwarp.mesh import mesh_sphere
+
+    mesh = mesh_sphere(0.02, 0.008)
+    builder = gw.ModelBuilder(gw.Material(unbreakable=True))
+    builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
+    builder.add_wall((0.0, 0.0, -0.0101), (0.0, 0.0, 1.0))
+    builder.begin_world()
+    builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
+    with pytest.raises(gw.ConfigError, match="same walls"):
+        builder.finalize("cpu")
+
+
+def test_interval_of_the_mean():
+    """Check the ensemble's mean, standard deviation and Student-t 95% interval against hand values."""
+    out = interval([1.0, 2.0, 3.0, float("nan")])
+    assert out["count"] == 3 and out["mean"] == 2.0 and out["std"] == 1.0
+    half = 4.303 / np.sqrt(3.0)
+    np.testing.assert_allclose(out["ci95"], [2.0 - half, 2.0 + half])
+    assert t975(1) == 12.706 and abs(t975(1000) - 1.96) < 0.005
+
+
+def test_ensemble_outputs(tmp_path):
+    """Check that the CLI runs an [ensemble] into world folders with ensemble.csv and ensemble_summary.json, and refuses to run into them again."""
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    args = ["run", str(path), "--out", str(tmp_path / "ens"), "--quiet"] + [a for o in FAST_CRUSH + ["ensemble.seeds=[0, 2]"] for a in ("--set", o)]
+    assert main(args) == 0
+    out = tmp_path / "ens"
+    assert sorted(p.name for p in out.glob("world_*")) == ["world_000", "world_001"]
+    summary = json.loads((out / "ensemble_summary.json").read_text())
+    peak = summary["figures"]["peak_plate_force"]
+    assert summary["world_count"] == 2 and summary["seeds"] == [0, 2]
+    np.testing.assert_allclose(peak["mean"], np.mean(peak["values"]))
+    lines = (out / "ensemble.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:2] == ["plate_displacement", "world_count"] and "plate_force_ci95_high" in header
+    assert int(lines[1].split(",")[1]) == 2
+    assert main(args) == 2  # the folder holds a run now
+
+
+def test_ensemble_config_errors(tmp_path, capsys):
+    """Check that an [ensemble] with both or neither of count and seeds, or a repeated seed, is one line and exit code 2."""
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    for bad, word in (("ensemble.seeds=[1, 1]", "twice"), ("ensemble.count=0", "ensemble.count")):
+        assert main(["run", str(path), "--out", str(tmp_path / "o"), "--set", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0]
+    path.write_text(CRUSH + "\n[ensemble]\ncount = 2\nseeds = [3, 4]\n")
+    assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "one of ensemble.count" in capsys.readouterr().err
+
+
+def test_simulation_run_refuses_an_ensemble(tmp_path):
+    """Check that Simulation.run on an ensemble's model points to granwarp.Ensemble."""
+    sim = gw.Simulation(_config(tmp_path, ["ensemble.count=2"]))
+    with pytest.raises(gw.GranwarpError, match="Ensemble"):
+        sim.run()
