@@ -21,6 +21,12 @@ run's config is used as it is (its stop force and stop displacement lifted so th
 are all taken, also from a run that ended at its stop force); ``--warmup`` defaults to 0 then, and
 ``--grains``, ``--mesh-size``, ``--diameter``, ``--plate-velocity`` and ``--seed`` are the run's.
 
+``--worlds N`` builds N beds (seeds ``--seed + k``) as the worlds of one ensemble model
+(:mod:`granwarp.ensemble`) and times their steps together: the tet-steps per second and the bytes
+per block are those of all the worlds' blocks (compare with ``--worlds 1`` on the same card).
+
+    python benchmarks/bench.py --device cuda:0 --grains 12 --worlds 64 --steps 500
+
 ``--crushed STRAIN`` times the bed of ``--grains`` etc. crushed to that strain first (the plate's
 travel over the bed's height, from the plate's start on the highest block to the base): the run that
 gets there is kept in ``$GRANWARP_CACHE/bench/crushed_<key>`` (the key covers the bed's config, the
@@ -69,6 +75,8 @@ KERNEL_STAGE = {
     "plate_monitor_kernel": "plate_walls",
     "count_step_kernel": "plate_walls",
     "advance_walls_kernel": "plate_walls",
+    "reset_loads_kernel": "load_reset",
+    "reset_stats_kernel": "load_reset",
 }
 
 #: (key in stage_ms, label in the table); "narrow_phase" is the sum of its two parts
@@ -84,6 +92,7 @@ STAGES = [
     ("fragment_motion", "fragment motion (contact dashpot)"),
     ("integration", "integration"),
     ("plate_walls", "plate monitor + wall motion"),
+    ("load_reset", "load and contact-statistics reset"),
     ("bookkeeping", "bookkeeping (saves, host reads, memsets)"),
 ]
 
@@ -101,10 +110,12 @@ def box_for(grains: int, diameter: float):
     return [0.0, 0.0, 0.0], [side, side, (1.15 * layers + 2.0) * diameter]
 
 
-def bed_config(grains: int, diameter: float, mesh_size: float, device: str, plate_velocity: float = 0.5, seed: int = 1) -> dict:
-    """The raw (unvalidated) configuration dict of the benchmark bed."""
+def bed_config(grains: int, diameter: float, mesh_size: float, device: str, plate_velocity: float = 0.5, seed: int = 1, worlds: int = 1) -> dict:
+    """The raw (unvalidated) configuration dict of the benchmark bed (``worlds`` > 1: an ensemble of
+    that many beds, seeds ``seed + k``, in one model)."""
     lower, upper = box_for(grains, diameter)
-    return {
+    extra = {"ensemble": {"count": worlds}} if worlds > 1 else {}
+    return extra | {
         "simulation": {
             "device": device,
             "dt": "auto",
@@ -335,7 +346,7 @@ def crushed_run(grains, mesh_size, strain, device="cpu", diameter=0.04, plate_ve
 
 
 def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate_velocity=0.5, seed=1, log=print,
-            resume=None):
+            resume=None, worlds=1):
     """Build the bed (or continue the run in the folder ``resume`` from its checkpoint), warm up, time
     ``steps`` steps and break them down. Returns the result dict (the JSON's content)."""
     import granwarp as gw
@@ -346,7 +357,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
     mem_before = device_memory(dev)
     t0 = time.perf_counter()
     if resume is None:
-        cfg = config_mod.validate(bed_config(grains, diameter, mesh_size, device, plate_velocity, seed))
+        cfg = config_mod.validate(bed_config(grains, diameter, mesh_size, device, plate_velocity, seed, worlds))
         sim = gw.Simulation(cfg)
     else:
         sim = resumed_simulation(resume, device)
@@ -406,6 +417,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "device_name": dev.name,
         "warp_version": wp.config.version,
         "grains": grains,
+        "worlds": model.world_count,
         "resumed_from": None if resume is None else str(resume),
         "start_step": start_step,
         "broken_beams": int(model.beam_count - sim.state.beam_intact.numpy().sum()),
@@ -454,6 +466,7 @@ def table(r) -> str:
         (f"device {r['device']} ({r['device_name']}), warp {r['warp_version']}, {r['grains']} grains of "
          + " and ".join(f"{d * 1e3:g}" for d in np.atleast_1d(r["diameter"]))
          + f" mm at mesh {r['mesh_size'] * 1e3:g} mm, dt {r['dt']:.3g} s"
+         + (f", {r['worlds']} worlds" if r.get("worlds", 1) > 1 else "")
          + (f", from {r['resumed_from']} at step {r['start_step']} ({r['broken_beams']:,} beams broken at the end)"
             if r["resumed_from"] else "")),
         f"{'block_count':<42}{r['block_count']:>14,}",
@@ -496,6 +509,8 @@ def parse_args(argv):
     p.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="time the steps from the checkpoint of the run in DIR (a bed deep in a crush) instead of a fresh bed")
+    p.add_argument("--worlds", type=int, default=1, metavar="N",
+                   help="step N beds (seeds --seed + k) as the worlds of one ensemble model; the figures are of all of them")
     p.add_argument("--crushed", type=float, default=None, metavar="STRAIN",
                    help="time the bed crushed to this strain (plate travel over bed height, 0 to 1), made first or reused from the cache")
     a = p.parse_args(argv)
@@ -504,6 +519,10 @@ def parse_args(argv):
             raise UsageError(f"--crushed must be a strain between 0 and 1 (got {a.crushed})")
         if a.resume is not None:
             raise UsageError("--crushed and --resume both say where the bed comes from: give one")
+    if a.worlds < 1:
+        raise UsageError(f"--worlds must be at least 1 (got {a.worlds})")
+    if a.worlds > 1 and (a.resume is not None or a.crushed is not None):
+        raise UsageError("--worlds builds fresh beds: leave out --resume and --crushed")
     if a.grains < 1:
         raise UsageError(f"--grains must be at least 1 (got {a.grains})")
     if a.steps < 1:
@@ -539,7 +558,7 @@ def main(argv=None) -> int:
         if a.crushed is not None:
             resume = crushed_run(a.grains, a.mesh_size, a.crushed, a.device, a.diameter, a.plate_velocity, a.seed, log=log)
         r = measure(a.grains, a.mesh_size, a.steps, a.warmup, a.device, a.diameter, a.plate_velocity, a.seed,
-                    log=log, resume=resume)
+                    log=log, resume=resume, worlds=a.worlds)
         r["crushed_strain"] = a.crushed
     except (UsageError, GranwarpError) as e:
         print(f"bench: {e}", file=sys.stderr)

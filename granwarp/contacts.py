@@ -129,7 +129,10 @@ class Contacts:
             work = work[self.model.host["block_world"][owner] == world]
         return math.fsum(work[work != 0.0].tolist())
 
-    def read_stats(self, world: int = 0):
-        """``(active contacts, deepest overlap in m)`` of the last step of ``world`` (one host read)."""
-        s = self.stats.numpy()
-        return int(s[2 * world]), float(s[2 * world + 1])
+    def read_stats(self, world: int | None = None):
+        """``(active contacts, deepest overlap in m)`` of the last step (one host read): of one world, or
+        of all (the sum and the deepest) when ``world`` is None."""
+        s = self.stats.numpy().reshape(-1, 2)
+        if world is None:
+            return int(s[:, 0].sum()), float(s[:, 1].max())
+        return int(s[world, 0]), float(s[world, 1])
