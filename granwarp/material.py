@@ -71,12 +71,13 @@ class Material:
         "2 G_f / tensile strength (crack band: the energy per crack area is G_f at any mesh size); 0: brittle bonds",
     )
     bond_friction: float = setting(
-        0.0, ck.non_negative, "",
+        0.7, ck.non_negative, "",
         "internal friction coefficient of the bonds (Mohr-Coulomb): a beam's shear strength is its shear strength plus "
-        "this times the compressive axial stress across it; 0: the shear strength alone",
+        "this times the compressive axial stress across it; 0: the shear strength alone (0.7 with 0.3 below: a sphere "
+        "crushes at the Hiramatsu-Oka load at 7.5 and 5 mm tets, docs/validation.md)",
     )
     bond_moment_factor: float = setting(
-        1.0, ck.unit_interval, "",
+        0.3, ck.unit_interval, "",
         "moment contribution factor beta of the bonds' strength (as the parallel bonds of bonded-particle models): "
         "the bending and twisting moments add beta times their edge stress to the tensile and shear stresses; 1: all of it",
     )

@@ -255,8 +255,10 @@ def _brittle_launch(model, state_in, state_out, dt=0.0):
     )
 
 
-#: the impact's contact law: its fixed step of 5e-8 s is the common plane's (the bonds are under test)
-IMPACT = {"contact_law": "common_plane"}
+#: the impact's contact law: its fixed step of 5e-8 s is the common plane's (the bonds are under test);
+#: the bond criterion with the full moments and no bond friction, under which beams break and soften
+#: within its 300 steps (with the default criterion's stronger bonds few do)
+IMPACT = {"contact_law": "common_plane", "bond_moment_factor": 1.0, "bond_friction": 0.0}
 #: brittle bonds (fracture_energy 0) in the impact
 BRITTLE = Material(**IMPACT, fracture_energy=0.0)
 
@@ -346,6 +348,9 @@ def softening_crush(request, tmp_path_factory):
     over = [
         "material.unbreakable=false",
         f"material.fracture_energy={G_F}",
+        # the full moments, no bond friction: beams break within the 0.3 mm of travel
+        "material.bond_moment_factor=1.0",
+        "material.bond_friction=0.0",
         "plate.velocity=0.1",
         "plate.stop_displacement=3.0e-4",
         f"simulation.device={request.param}",

@@ -181,7 +181,8 @@ def test_shipped_calibration_serves_an_empty_cache(cache):
     strength = next(e for e in entries if e["kind"] == "strength" and e["params"]["mesh_size"] == 0.01)
     stiffness = next(e for e in entries if e["kind"] == "stiffness" and e["params"]["mesh_size"] == 0.01)
     # the shipped strength calibrations are of brittle bonds under the common plane
-    material = {"calibrated": True, "contact_law": "common_plane", "fracture_energy": 0.0}
+    # the laws and the bond criterion of the shipped strength calibrations
+    material = {"calibrated": True, "contact_law": "common_plane", "fracture_energy": 0.0, "bond_moment_factor": 1.0, "bond_friction": 0.0}
     cfg = validate({"simulation": {"duration": 1e-4}, "material": material, "grains": {"mesh_size": 0.01, "centers": [[0, 0, 0.03]]}})
     model = build_model(cfg, "cpu")
     assert not list(cache.glob("calibration_*.json"))  # nothing computed: all from the table

@@ -217,7 +217,9 @@ def test_rebuild_through_the_chunk_backup_matches_rebuild_through_copies(tmp_pat
     way, no per-slot copies) gives bit for bit the run that rebuilds through temporary copies."""
     over = ["simulation.dt=3.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
             "simulation.output_interval=3.0e-4", "material.unbreakable=false", "material.tensile_strength=2.0e5",
-            "material.shear_strength=6.0e5"]
+            "material.shear_strength=6.0e5",
+            # the full moments, no bond friction: beams break and freed blocks slide (tangential history)
+            "material.bond_moment_factor=1.0", "material.bond_friction=0.0"]
     import warp as wp
 
     a = gw.Simulation(_config(tmp_path, CRUSH, over))

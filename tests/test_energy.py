@@ -163,7 +163,9 @@ def test_impacts_on_concrete_floor_with_fracture_close_their_budget(device, spee
     stiffness, closes its energy budget within 1% at every history row, beams breaking in both."""
     raw = {
         "simulation": {"device": device, "duration": duration, "output_interval": 1.0e-5, "seed": 1, "dt_safety": 0.6},
-        "material": {"contact_law": "overlap_volume", "restitution": 0.5, "friction": 0.5},
+        # the full moments and no bond friction: with them beams break at 1.98 m/s too (the default
+        # criterion's bonds hold there at 1.5 cm tets), and the books must close with fracture
+        "material": {"contact_law": "overlap_volume", "restitution": 0.5, "friction": 0.5, "bond_moment_factor": 1.0, "bond_friction": 0.0},
         "grains": {"diameter": 0.04, "mesh_size": 0.015, "centers": [[0.0, 0.0, 0.02005]], "velocity": [0.0, 0.0, -speed]},
         "walls": [{"name": "floor", "point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 1.0], "friction": 0.5}],
         "output": {"frames": 0},

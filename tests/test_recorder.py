@@ -13,6 +13,8 @@ gravity = [0.0, 0.0, 0.0]
 calibrated = true
 contact_law = "common_plane"  # the laws of the shipped strength calibrations
 fracture_energy = 0.0
+bond_moment_factor = 1.0
+bond_friction = 0.0
 [grains]
 diameter = 0.04
 mesh_size = 0.01

@@ -120,6 +120,9 @@ _STRENGTH_KEYS = ("density", "young", "poisson", "tensile_strength", "shear_stre
 
 #: material keys that change the bond law; in a strength key only when set
 _BOND_LAW_KEYS = ("fracture_energy", "weibull_modulus")
+#: the bond failure criterion's keys and the values the shipped calibrations were made with; in a
+#: strength key only when they differ
+_BOND_CRITERION_LEGACY = {"bond_friction": 0.0, "bond_moment_factor": 1.0}
 
 
 def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
@@ -129,6 +132,11 @@ def strength_params(material: dict, diameter: float, mesh_size: float) -> dict:
     ``weibull_modulus``) join the key only when set, so the brittle calibrations keep their keys."""
     mat = {k: material.get(k) for k in _STRENGTH_KEYS}
     mat.update({k: material[k] for k in _BOND_LAW_KEYS if material.get(k)})  # 0 or unset: brittle, identical bonds
+    # the bonds' failure criterion: in the key where it is not the one the shipped calibrations used
+    for key, legacy in _BOND_CRITERION_LEGACY.items():
+        value = material.get(key)
+        if value is not None and float(value) != legacy:
+            mat[key] = float(value)
     # the crush loads the grain through its contacts: another contact law is another calibration
     # (the default law stays out of the key, so the shipped calibrations keep theirs)
     law = material.get("contact_law") or "common_plane"
