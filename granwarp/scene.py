@@ -193,31 +193,47 @@ def build_scene(cfg: Config, device: str) -> Scene:
     (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``); ``model.plate_wall``
     and ``model.base_wall`` index them (-1 when absent). With an ``[ensemble]`` every world is the
     scene of its seed (:func:`world_config`), built in world order, each with its own walls."""
-    sim = cfg.simulation
-    seeds = world_seeds(cfg)
     check_block_budget(cfg)
-    worlds = [build_grains(world_config(cfg, seed)) for seed in seeds]
+    scene = build_worlds([world_config(cfg, seed) for seed in world_seeds(cfg)], device)
+    scene.config = _resolved(cfg, scene.model.material)
+    return scene
+
+
+def _resolved(cfg: Config, material) -> Config:
+    """``cfg`` with the material's beam parameters as resolved."""
+    resolved = copy.deepcopy(cfg)
+    for name in MATERIAL_FIELDS:
+        setattr(resolved.material, name, getattr(material, name))
+    return resolved
+
+
+def build_worlds(configs: list, device: str) -> Scene:
+    """The :class:`Scene` whose worlds are the scenes of ``configs`` (resolved configurations without
+    ``[ensemble]``, in world order; one config: a plain scene). The worlds share the material (that
+    of the first config, whose beam parameters are resolved once) and the simulation settings; each
+    has its own grains, walls, plate and measuring points (for instance walls placed on its grains).
+    ``Scene.config`` is the first config, resolved."""
+    cfg = configs[0]
+    sim = cfg.simulation
+    worlds = [build_grains(c) for c in configs]
     material, material_source = resolve_material(cfg)  # beam parameters left unset come from the calibration cache
     builder = ModelBuilder(material, gravity=sim.gravity)
     builder.mass_scaling = sim.mass_scaling
     builder.local_damping = sim.damping
     representatives = []
-    for k, (seed, grains) in enumerate(zip(seeds, worlds)):
+    for k, (world, grains) in enumerate(zip(configs, worlds)):
         if k:
-            builder.begin_world(strength_seed=seed)
+            builder.begin_world(strength_seed=world.simulation.seed)
         else:
-            builder.strength_seed = seed  # the Weibull bond strengths (material.weibull_modulus)
+            builder.strength_seed = world.simulation.seed  # the Weibull bond strengths (material.weibull_modulus)
         # all grains of one diameter are instances of one template: their beam spectra are one
         representatives += [builder.grain_count + r for r in grains[3]]
-        _add_world(builder, world_config(cfg, seed), grains)
+        _add_world(builder, world, grains)
     builder.spectrum_grains = representatives
     model = builder.finalize(device)
-    resolved = copy.deepcopy(cfg)
-    for name in MATERIAL_FIELDS:
-        setattr(resolved.material, name, getattr(material, name))
     deposits = [g[4]["deposit"] for g in worlds]
     diameters = np.concatenate([np.asarray(g[4]["diameters"], dtype=np.float64) for g in worlds])
-    return Scene(model, resolved, material_source, deposits[0], diameters, deposits)
+    return Scene(model, _resolved(cfg, material), material_source, deposits[0], diameters, deposits)
 
 
 def build_model(cfg: Config, device: str):

@@ -65,7 +65,10 @@ def _on_grid(steps: float, every: int) -> int:
 class Simulation:
     """One run of a resolved configuration (see :func:`granwarp.load_config`)."""
 
-    def __init__(self, cfg: Config, out_dir=None, device: str | None = None, quiet: bool = True):
+    def __init__(self, cfg: Config, out_dir=None, device: str | None = None, quiet: bool = True, scene=None):
+        """``scene``: a :class:`granwarp.Scene` built already on the device (for instance by
+        :func:`granwarp.scene.build_worlds`: worlds of configurations that differ in more than the
+        seed), instead of the one of ``cfg``; ``cfg`` is then its ``config``."""
         self.cfg = cfg
         if device is not None:
             cfg.simulation.device = device
@@ -81,7 +84,8 @@ class Simulation:
         self.quiet = quiet
         if wp.get_device(self.device).is_cpu:
             flush_subnormals()  # subnormal operands slow the CPU kernels ~10x (granwarp/fpu.py)
-        scene = build_scene(cfg, self.device)
+        if scene is None:
+            scene = build_scene(cfg, self.device)
         #: the configuration as run: the beam parameters resolved (:attr:`granwarp.scene.Scene.config`)
         self.cfg = cfg = scene.config
         self.model = scene.model

@@ -49,6 +49,14 @@ _STATE_SLOT = ("wall_tangential", "wall_normal_spring", "wall_contact_work")
 _STATE_WORLD = ("world_active", "energy_broken", "energy_friction", "plate_peak_force", "plate_work", "stop_step")
 
 
+def _part(array, first: int, end: int):
+    """``array[first:end]`` as a view (an empty array of its kind for an empty range, which Warp
+    does not slice)."""
+    if end > first:
+        return array[first:end]
+    return wp.zeros(0, dtype=array.dtype, device=array.device)
+
+
 def world_ranges(model: Model, w: int) -> dict:
     """Index ranges ``(first, end)`` of world ``w``'s blocks, beams, grains, walls and measuring points."""
     h = model.host
@@ -75,14 +83,14 @@ def world_model(model: Model, w: int) -> Model:
     view.block_count, view.beam_count, view.grain_count = b1 - b0, e1 - e0, g1 - g0
     view.wall_count, view.measure_count, view.world_count = k1 - k0, m1 - m0, 1
     for name in _BLOCK:
-        setattr(view, name, getattr(model, name)[b0:b1])
-    view.block_rest_vertices = model.block_rest_vertices[4 * b0 : 4 * b1]
+        setattr(view, name, _part(getattr(model, name), b0, b1))
+    view.block_rest_vertices = _part(model.block_rest_vertices, 4 * b0, 4 * b1)
     for name in _BEAM:
-        setattr(view, name, getattr(model, name)[e0:e1])
+        setattr(view, name, _part(getattr(model, name), e0, e1))
     for name in _WALL:
-        setattr(view, name, getattr(model, name)[k0:k1])
+        setattr(view, name, _part(getattr(model, name), k0, k1))
     for name in _MEASURE:
-        setattr(view, name, getattr(model, name)[m0:m1])
+        setattr(view, name, _part(getattr(model, name), m0, m1))
     h = model.host
     grain = h["block_grain"][b0:b1] - g0
     beams = np.asarray(h["beam_blocks"][e0:e1], dtype=np.int64) - b0
@@ -134,16 +142,16 @@ def world_state(model: Model, state: State, w: int) -> State:
     walls = model.world_wall_count
     view = State.__new__(State)
     for name in _STATE_BLOCK:
-        setattr(view, name, getattr(state, name)[b0:b1])
+        setattr(view, name, _part(getattr(state, name), b0, b1))
     for name in _STATE_BEAM:
-        setattr(view, name, getattr(state, name)[e0:e1])
+        setattr(view, name, _part(getattr(state, name), e0, e1))
     for name in _STATE_WALL:
-        setattr(view, name, getattr(state, name)[k0:k1])
+        setattr(view, name, _part(getattr(state, name), k0, k1))
     for name in _STATE_SLOT:
-        setattr(view, name, getattr(state, name)[b0 * walls : b1 * walls])
+        setattr(view, name, _part(getattr(state, name), b0 * walls, b1 * walls))
     for name in _STATE_WORLD:
-        setattr(view, name, getattr(state, name)[w : w + 1])
-    view.measure_force = state.measure_force[m0:m1]
+        setattr(view, name, _part(getattr(state, name), w, w + 1))
+    view.measure_force = _part(state.measure_force, m0, m1)
     view.step_counter = state.step_counter
     return view
 

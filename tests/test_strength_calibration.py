@@ -107,3 +107,20 @@ def test_jobs_below_one_is_refused(tmp_path):
     """Refuse jobs = 0 with an error that names it."""
     with pytest.raises(cal.GranwarpError, match="jobs"):
         cal.calibrate_strength(dict(CONCRETE), 0.04, 0.02, jobs=0, cache_dir=tmp_path)
+
+
+@pytest.mark.parametrize("device", ["cpu"])  # bit-identity holds where atomics add in a fixed order
+def test_spheres_crushed_as_worlds_match_one_by_one(device):
+    """Check that three orientations crushed as the worlds of one model (crush_spheres) give each the
+    crush of its own (crush_sphere) bit for bit at the same step: load curve, energies, steps, stop."""
+    material = {"young": 30e9, "poisson": 0.2, "tensile_strength": 3e6, "shear_strength": 9e6, "density": 2400.0}
+    rig = {"plate_speed": 2.0, "max_travel_fraction": 0.03, "samples_per_mm": 400.0}
+    together = cal.crush_spheres(material, 0.04, 0.015, [0, 1, 2], device=device, dt=5e-8, **rig)
+    for seed, world in enumerate(together):
+        alone = cal.crush_sphere(material, 0.04, 0.015, seed=seed, device=device, dt=5e-8, **rig)
+        assert alone.steps == world.steps and alone.stopped == world.stopped == "drop"
+        assert np.array_equal(alone.force, world.force) and np.array_equal(alone.floor_force, world.floor_force)
+        for name, values in alone.energy.items():
+            assert np.array_equal(values, world.energy[name], equal_nan=True), name
+        assert alone.broken_fraction == world.broken_fraction > 0.0
+    assert len({r.steps for r in together}) == 3  # each stopped at its own step

@@ -12,6 +12,7 @@ the peak load is compared with Hiramatsu-Oka's 5386 N.
 
     python validation/crush_mesh.py --device cuda:0 0.0075:0:0.7 0.005:0:0.7 0.0035:0:0.7
     python validation/crush_mesh.py --device cuda:0 --budget 450 --results $OUT/crush_mesh.json 0.005:1:0.7:0.3 ...
+    python validation/crush_mesh.py --device cuda:0 --worlds 0.0035:0:0.7:0.3 0.0035:1:0.7:0.3 0.0035:2:0.7:0.3  # one model
     (about 1, 2 and 6 minutes per job on one GPU; 14 minutes, 2 hours and 6 hours on one CPU core)
 
 Writes validation/results/crush_mesh.json (one entry per job, appended, with the load curve).
@@ -42,39 +43,48 @@ def main():
     setup()
     import warp as wp
 
-    from granwarp.calibration.strength import crush_sphere, hiramatsu_oka_force
+    from granwarp.calibration.strength import crush_spheres, hiramatsu_oka_force
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("jobs", nargs="+", help="MESH:SEED:BOND_FRICTION[:MOMENT_FACTOR], e.g. 0.0075:0:0.1:0")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--budget", type=float, default=float("inf"), help="start no job after this many seconds")
     parser.add_argument("--results", type=Path, default=RESULTS / "crush_mesh.json", help="the JSON file the runs are appended to")
+    parser.add_argument("--worlds", action="store_true",
+                        help="crush the jobs that differ only in the seed together, as the worlds of one model (at the smallest of their steps)")
     args = parser.parse_args()
     path = args.results
     rows = json.loads(path.read_text())["runs"] if path.exists() else []
     target = hiramatsu_oka_force(MATERIAL["tensile_strength"], DIAMETER)
     start = time.time()
+    groups = {}
     for job in args.jobs:
-        if time.time() - start > args.budget:
-            log(f"budget spent: {job} not run")
-            continue
         mesh, seed, friction, *rest = job.split(":")
-        beta = float(rest[0]) if rest else 1.0
-        material = dict(MATERIAL, bond_friction=float(friction), bond_moment_factor=beta)
+        key = (float(mesh), float(friction), float(rest[0]) if rest else 1.0)
+        groups.setdefault(key if args.worlds else (key, job), []).append(int(seed))
+    for key, seeds in groups.items():
+        mesh, friction, beta = key if args.worlds else key[0]
+        if time.time() - start > args.budget:
+            log(f"budget spent: mesh {mesh}, mu {friction}, beta {beta}, seeds {seeds} not run")
+            continue
+        material = dict(MATERIAL, bond_friction=friction, bond_moment_factor=beta)
         t = time.time()
-        r = crush_sphere(material, DIAMETER, float(mesh), seed=int(seed), device=args.device, dt_safety=0.6, split_fraction=0.75)
-        k = np.linspace(0, len(r.force) - 1, min(len(r.force), 200)).astype(int)
+        results = crush_spheres(material, DIAMETER, mesh, seeds, device=args.device, dt_safety=0.6, split_fraction=0.75)
         device = args.device if args.device == "cpu" else f"{args.device} ({wp.get_device(args.device).name})"
-        row = {
-            "mesh_size": float(mesh), "seed": int(seed), "bond_friction": float(friction), "bond_moment_factor": beta, "device": device,
-            "peak_force": r.peak_force, "hiramatsu_oka_ratio": r.peak_force / target, "travel_at_peak_mm": r.peak_displacement * 1e3,
-            "stopped": r.stopped, "broken_fraction": r.broken_fraction, "steps": r.steps, "wall_seconds": time.time() - t,
-            "balance_error_range": [float(np.nanmin(r.energy["balance_error"])), float(np.nanmax(r.energy["balance_error"]))],
-            "travel_mm": [round(float(x) * 1e3, 4) for x in r.displacement[k]], "force": [round(float(x), 1) for x in r.force[k]],
-        }
-        rows.append(row)
+        for seed, r in zip(seeds, results):
+            k = np.linspace(0, len(r.force) - 1, min(len(r.force), 200)).astype(int)
+            row = {
+                "mesh_size": mesh, "seed": seed, "bond_friction": friction, "bond_moment_factor": beta, "device": device,
+                "worlds": len(seeds), "dt": r.dt,
+                "peak_force": r.peak_force, "hiramatsu_oka_ratio": r.peak_force / target, "travel_at_peak_mm": r.peak_displacement * 1e3,
+                "stopped": r.stopped, "broken_fraction": r.broken_fraction, "steps": r.steps, "wall_seconds": time.time() - t,
+                "balance_error_range": [float(np.nanmin(r.energy["balance_error"])), float(np.nanmax(r.energy["balance_error"]))],
+                "travel_mm": [round(float(x) * 1e3, 4) for x in r.displacement[k]], "force": [round(float(x), 1) for x in r.force[k]],
+            }
+            rows.append(row)
+            log(f"{mesh}:{seed}:{friction}:{beta}: peak {r.peak_force:.0f} N = {r.peak_force / target:.3f} of Hiramatsu-Oka at "
+                f"{r.peak_displacement * 1e3:.2f} mm, {r.stopped}, {time.time() - t:.0f} s")
         path.write_text(json.dumps({"material": MATERIAL, "diameter": DIAMETER, "hiramatsu_oka_force": target, "runs": rows}, indent=1))
-        log(f"{job}: peak {r.peak_force:.0f} N = {r.peak_force / target:.3f} of Hiramatsu-Oka at {r.peak_displacement * 1e3:.2f} mm, {r.stopped}, {time.time() - t:.0f} s")
 
 
 if __name__ == "__main__":

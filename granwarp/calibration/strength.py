@@ -23,12 +23,13 @@ import numpy as np
 import warp as wp
 
 from .. import config as config_mod
-from ..diagnostics import diagnostics, energy_budget
+from ..diagnostics import diagnostics, energy_budget, energy_reference
 from ..errors import GranwarpError
 from ..fragments import fragment_labels
-from ..scene import build_grains
+from ..scene import build_grains, build_worlds
 from ..simulation import Simulation
 from ..warp_config import quiet_warp
+from ..worlds import WorldContacts, world_model, world_state
 from .cache import cache_file, grain_diameter, lookup, strength_params, write_result
 from .stiffness import calibrate_stiffness
 
@@ -151,12 +152,13 @@ _ENERGY_NAMES = (
 )
 
 
-def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, **rig) -> CrushResult:
+def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 0, device: str = "cpu", log=None, dt_safety: float = 0.5, dt=None, **rig) -> CrushResult:
     """Crush one sphere between the floor and a plate closing at ``plate_speed`` (m/s: each moves
     at half of it, symmetrically, so the grain's rigid-body mode is not driven).
 
     ``material``: the ``[material]`` table; ``diameter``, ``mesh_size`` m; ``seed`` picks the
-    orientation. Rig parameters (:data:`CRUSH_DEFAULTS`): ``plate_speed`` m/s, ``local_damping``
+    orientation; ``dt`` (s, None: ``dt_safety`` times the critical step). Rig parameters
+    (:data:`CRUSH_DEFAULTS`): ``plate_speed`` m/s, ``local_damping``
     (Cundall alpha: it acts on each block's net force, which quasi-static equilibrium keeps near
     zero, so it damps the vibrations without loading the grain), ``mass_scaling``,
     ``plate_friction``, ``stop_fraction`` (stop once the load is below this fraction of its peak,
@@ -165,78 +167,118 @@ def crush_sphere(material: dict, diameter: float, mesh_size: float, seed: int = 
     drop from local crushing under a contact does not end the test), ``max_travel_fraction`` (of the
     diameter), ``samples_per_mm``.
     """
+    return crush_spheres(material, diameter, mesh_size, [seed], device=device, log=log, dt_safety=dt_safety, dt=dt, **rig)[0]
+
+
+def crush_spheres(material: dict, diameter: float, mesh_size: float, seeds, device: str = "cpu", log=None, dt_safety: float = 0.5, dt=None, **rig) -> list:
+    """:func:`crush_sphere` for each orientation of ``seeds``, the spheres crushed side by side as the
+    worlds of one model (one launch per stage for all: on a GPU about the time of one). Each world
+    stops on its own rule and then stands still; the step is the smallest of the worlds' (give
+    ``dt`` to fix it: world ``k`` is then bit-identical on the CPU to ``crush_sphere(seed_k)`` with
+    that ``dt``). Returns one :class:`CrushResult` per seed, in order."""
     split = rig.get("split_fraction")
     if split is not None and not 0.0 < split < 1.0:
         raise GranwarpError(f"split_fraction must lie in (0, 1), a share of the grain's mass (got {split}); None stops at the first drop")
-    cfg, rig = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
-    sim = Simulation(cfg, device=device)
-    model = sim.model
+    seeds = [int(x) for x in seeds]
+    if not seeds:
+        raise GranwarpError("crush_spheres needs at least one seed")
+    configs = []
+    for seed in seeds:
+        cfg, rig_full = crush_config(material, diameter, mesh_size, seed=seed, device=device, dt_safety=dt_safety, **rig)
+        if dt is not None:
+            cfg.simulation.dt = float(dt)
+        configs.append(cfg)
+    rig = rig_full
     speed = float(rig["plate_speed"])
     if not speed > 0.0:
         raise GranwarpError(f"plate_speed must be positive in m/s (got {speed})")
+    scene = build_worlds(configs, device)
+    sim = Simulation(scene.config, device=device, scene=scene)
+    model = sim.model
+    count = len(seeds)
     # both platens move, at half the speed each: the grain's centre then stays at rest, and the plate
     # never drives the grain onto the floor through its rigid-body mode (on the soft vertex
     # contacts of a faceted sphere that mode has a period of milliseconds, as long as the test)
-    sim.control.set_wall_velocity(0, (0.0, 0.0, 0.5 * speed))
-    sim.control.set_wall_velocity(1, (0.0, 0.0, -0.5 * speed))
+    v = np.zeros((model.wall_count, 3), dtype=np.float32)
+    v[0::2, 2] = 0.5 * speed  # each world's floor (its wall 0) and plate (its wall 1)
+    v[1::2, 2] = -0.5 * speed
+    sim.control.wall_velocity.assign(v)
     chunk = max(1, round(1.0e-3 / rig["samples_per_mm"] / (speed * sim.dt)))
     max_travel = rig["max_travel_fraction"] * diameter
-    disp, force, floor, energy_rows = [], [], [], []
-    peak, stopped = 0.0, "travel"
-    beam_blocks = model.host["beam_blocks"]
-    block_mass = model.host["block_mass"]
-    broken_seen, largest = -1, 1.0
+    worlds = [world_model(model, k) for k in range(count)]
+    states = [world_state(model, sim.state, k) for k in range(count)]
+    contacts = [WorldContacts(sim.contacts, k) if count > 1 else sim.contacts for k in range(count)]
+    references = [energy_reference(worlds[k], states[k], sim.dt) for k in range(count)] if count > 1 else [sim.energy_reference]
+    curves = [{"disp": [], "force": [], "floor": [], "energy": [], "peak": 0.0, "stopped": "travel", "broken_seen": -1, "largest": 1.0}
+              for _ in range(count)]
+    active = np.ones(count, dtype=bool)
+    steps = [0] * count
     t0 = time.perf_counter()
     last_print = t0
-    while True:
+    while active.any():
         sim.advance(chunk)
         wf = sim.state.wall_force.numpy()
-        f = float(wf[1][2])  # the grain pushes the plate up (+z)
-        floor.append(-float(wf[0][2]))
         travel = speed * sim.time
-        disp.append(travel)
-        force.append(f)
-        d = diagnostics(model, sim.state, sim.contacts)
-        b = energy_budget(model, sim.state, sim.dt, sim.energy_reference, d)
-        energy_rows.append([d[k] for k in _ENERGY_KEYS] + [b["work_gravity"], b["energy_balance_error"]])
-        peak = max(peak, f)
-        if d["broken_beams"] > 0 and f < rig["stop_fraction"] * peak:
-            if split is None:
-                stopped = "drop"
-                break
-            if d["broken_beams"] != broken_seen:
-                broken_seen = d["broken_beams"]
-                labels = fragment_labels(model.block_count, beam_blocks, sim.state.beam_intact.numpy())
-                largest = float(np.bincount(labels, weights=block_mass).max() / block_mass.sum())
-            if largest < split:
-                stopped = "split"
-                break
-        if travel >= max_travel:
-            break
+        for k in np.flatnonzero(active):
+            c = curves[k]
+            f = float(wf[2 * k + 1][2])  # the grain pushes the plate up (+z)
+            c["floor"].append(-float(wf[2 * k][2]))
+            c["disp"].append(travel)
+            c["force"].append(f)
+            d = diagnostics(worlds[k], states[k], contacts[k])
+            b = energy_budget(worlds[k], states[k], sim.dt, references[k], d)
+            c["energy"].append([d[n] for n in _ENERGY_KEYS] + [b["work_gravity"], b["energy_balance_error"]])
+            c["peak"] = max(c["peak"], f)
+            done = None
+            if d["broken_beams"] > 0 and f < rig["stop_fraction"] * c["peak"]:
+                if split is None:
+                    done = "drop"
+                else:
+                    if d["broken_beams"] != c["broken_seen"]:
+                        c["broken_seen"] = d["broken_beams"]
+                        mass = worlds[k].host["block_mass"]
+                        labels = fragment_labels(worlds[k].block_count, worlds[k].host["beam_blocks"], states[k].beam_intact.numpy())
+                        c["largest"] = float(np.bincount(labels, weights=mass).max() / mass.sum())
+                    if c["largest"] < split:
+                        done = "split"
+            if done is None and travel >= max_travel:
+                done = "travel"
+            if done is not None:
+                c["stopped"] = done
+                active[k] = False
+                steps[k] = sim.step_count
+        if count > 1 and not active.all():
+            # the worlds that stopped stand still from here on (as a crush of their own would end)
+            sim.state.world_active.assign(active.astype(np.int32))
         if log is not None and time.perf_counter() - last_print > 10.0:
             last_print = time.perf_counter()
-            log(f"crush: travel {travel * 1e3:.4f} mm, load {f:.1f} N (peak {peak:.1f} N), broken {d['broken_beams']}, {sim.step_count} steps")
+            peaks = ", ".join(f"{c['peak']:.1f}" for c in curves)
+            log(f"crush: travel {travel * 1e3:.4f} mm, peaks {peaks} N, {int(active.sum())} of {count} going, {sim.step_count} steps")
     wp.synchronize_device(model.device)
-    disp = np.asarray(disp)
-    force = np.asarray(force)
-    k = int(np.argmax(force))
-    intact = sim.state.beam_intact.numpy()
-    e = np.asarray(energy_rows)
+    wall = time.perf_counter() - t0
+    results = []
     names = _ENERGY_NAMES + ("gravity", "balance_error")
-    return CrushResult(
-        peak_force=float(force[k]),
-        peak_displacement=float(disp[k]),
-        strength=hiramatsu_oka_strength(float(force[k]), diameter),
-        displacement=disp,
-        force=force,
-        broken_fraction=float(1.0 - intact.mean()),
-        steps=sim.step_count,
-        dt=sim.dt,
-        wall_seconds=time.perf_counter() - t0,
-        stopped=stopped,
-        energy={n: e[:, c] for c, n in enumerate(names)},
-        floor_force=np.asarray(floor),
-    )
+    for k, c in enumerate(curves):
+        disp = np.asarray(c["disp"])
+        force = np.asarray(c["force"])
+        i = int(np.argmax(force))
+        intact = states[k].beam_intact.numpy()
+        e = np.asarray(c["energy"])
+        results.append(CrushResult(
+            peak_force=float(force[i]),
+            peak_displacement=float(disp[i]),
+            strength=hiramatsu_oka_strength(float(force[i]), diameter),
+            displacement=disp,
+            force=force,
+            broken_fraction=float(1.0 - intact.mean()),
+            steps=steps[k],
+            dt=sim.dt,
+            wall_seconds=wall,
+            stopped=c["stopped"],
+            energy={n: e[:, j] for j, n in enumerate(names)},
+            floor_force=np.asarray(c["floor"]),
+        ))
+    return results
 
 
 def _crush_peak(job) -> tuple[float, int, float]:
