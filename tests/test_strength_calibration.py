@@ -75,13 +75,14 @@ def test_secant_iteration_reaches_the_target(monkeypatch, tmp_path):
     orientation scatter, keeps the shear/tensile ratio and caches its result."""
     calls = []
 
-    def fake_crush(material, diameter, mesh_size, seed=0, device="cpu", **rig):
+    def fake_crush(material, diameter, mesh_size, seeds, device="cpu", dt=None, **rig):
         s = material["beam_tensile_strength"]
         calls.append(s)
-        peak = 2.0e-4 * s**1.15 * (1.0 + 0.02 * (seed - 1))
-        return cal.CrushResult(peak, 0.0, hiramatsu_oka_strength(peak, diameter), np.zeros(1), np.zeros(1), 0.1, 1, 1e-7, 0.0, "drop")
+        peaks = [2.0e-4 * s**1.15 * (1.0 + 0.02 * (seed - 1)) for seed in seeds]
+        return [cal.CrushResult(p, 0.0, hiramatsu_oka_strength(p, diameter), np.zeros(1), np.zeros(1), 0.1, 1, dt, 0.0, "drop") for p in peaks]
 
-    monkeypatch.setattr(cal, "crush_sphere", fake_crush)
+    monkeypatch.setattr(cal, "crush_spheres", fake_crush)
+    monkeypatch.setattr(cal, "crush_step", lambda *args, **kw: 1.0e-7)
     r = cal.calibrate_strength(dict(CONCRETE), 0.04, 0.01, orientations=3, tol=0.01, cache_dir=tmp_path)
     np.testing.assert_allclose(r["mean_force"], hiramatsu_oka_force(3.0e6, 0.04), rtol=0.01)
     s_exact = (hiramatsu_oka_force(3.0e6, 0.04) / 2.0e-4) ** (1 / 1.15)

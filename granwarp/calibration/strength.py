@@ -281,12 +281,19 @@ def crush_spheres(material: dict, diameter: float, mesh_size: float, seeds, devi
     return results
 
 
-def _crush_peak(job) -> tuple[float, int, float]:
-    """Worker of :func:`calibrate_strength`'s process pool: ``(peak_force N, steps, wall_seconds)``
-    of one :func:`crush_sphere` given as ``(material, diameter, mesh_size, seed, device, rig)``."""
-    material, diameter, mesh_size, seed, device, rig = job
-    r = crush_sphere(material, diameter, mesh_size, seed=seed, device=device, **rig)
-    return r.peak_force, r.steps, r.wall_seconds
+def crush_step(material: dict, diameter: float, mesh_size: float, seeds, dt_safety: float = 0.5, **rig) -> float:
+    """The step (s) of :func:`crush_spheres` over ``seeds``: ``dt_safety`` times the smallest critical
+    step of their models (built on the CPU; nothing is stepped)."""
+    configs = [crush_config(material, diameter, mesh_size, seed=int(seed), dt_safety=dt_safety, **rig)[0] for seed in seeds]
+    scene = build_worlds(configs, "cpu")
+    return float(dt_safety * scene.model.dt_critical)
+
+
+def _crush_peaks(job) -> list:
+    """Worker of :func:`calibrate_strength`: ``[(peak_force N, steps, wall_seconds)]`` of the
+    orientations of :func:`crush_spheres` given as ``(material, diameter, mesh_size, seeds, device, dt, rig)``."""
+    material, diameter, mesh_size, seeds, device, dt, rig = job
+    return [(r.peak_force, r.steps, r.wall_seconds) for r in crush_spheres(material, diameter, mesh_size, seeds, device=device, dt=dt, **rig)]
 
 
 def calibrate_strength(material: dict, diameter: float, mesh_size: float, orientations: int = 3, tol: float = 0.03, max_iterations: int = 4, device: str = "cpu", cache_dir=None, use_cache=True, log=None, start=None, jobs: int = 1, **rig) -> dict:
@@ -296,14 +303,15 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
 
     Secant iteration on the mean peak force over ``orientations`` random orientations (seeds 0..n-1),
     started from the proportional guess (the peak is nearly linear in the beam strength at fixed
-    stiffness), until the mean is within ``tol`` of the target. ``material`` should already hold the
+    stiffness), until the mean is within ``tol`` of the target. The orientations are crushed as the
+    worlds of one model (:func:`crush_spheres`), all at the smallest of their steps. ``material`` should already hold the
     stiffness calibration (``beam_young``, ``beam_poisson``). Returns ``beam_tensile_strength``,
     ``beam_shear_strength``, ``target_force`` (N), ``peak_forces`` (N, per orientation, last
     iteration), ``mean_force``, ``scatter`` (std/mean), ``history`` [(beam strength, mean force)] and
     the rig. ``start``: the first beam strength tried (Pa; default the material's). ``jobs``: how
-    many orientations crush at once, each in its own process (Warp's CPU device runs a process on
-    one core, so on the CPU this divides the wall time by up to ``min(jobs, orientations)``; the
-    results are the same as with ``jobs = 1``). Cached as JSON."""
+    many processes share the orientations, each crushing its share as worlds (Warp's CPU device runs
+    a process on one core, so on the CPU this divides the wall time by up to ``min(jobs,
+    orientations)``; the results are the same as with ``jobs = 1``). Cached as JSON."""
     say = log or (lambda msg: None)
     if int(jobs) < 1:
         raise GranwarpError(f"jobs must be at least 1 (got {jobs})")
@@ -316,14 +324,23 @@ def calibrate_strength(material: dict, diameter: float, mesh_size: float, orient
     target = hiramatsu_oka_force(material["tensile_strength"], diameter)
     ratio = material["shear_strength"] / material["tensile_strength"]
 
+    # one step for every orientation (the smallest of theirs), so that the orientations crushed as the
+    # worlds of one model and those crushed in separate processes give the same peaks
+    seeds = list(range(orientations))
+    dt = crush_step(material, diameter, mesh_size, seeds, **rig)
+
     def mean_peak(strength):
         mat = dict(material, beam_tensile_strength=strength, beam_shear_strength=ratio * strength)
-        runs = [(mat, diameter, mesh_size, seed, str(device), rig) for seed in range(orientations)]
-        if int(jobs) > 1 and orientations > 1:
-            with ProcessPoolExecutor(max_workers=min(int(jobs), orientations), mp_context=multiprocessing.get_context("spawn"), initializer=quiet_warp) as pool:
-                results = list(pool.map(_crush_peak, runs))
+        workers = min(int(jobs), orientations)
+        parts = [seeds[w::workers] for w in range(workers)]
+        runs = [(mat, diameter, mesh_size, part, str(device), dt, rig) for part in parts]
+        if workers > 1:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=quiet_warp) as pool:
+                done = list(pool.map(_crush_peaks, runs))
         else:
-            results = map(_crush_peak, runs)
+            done = [_crush_peaks(runs[0])]
+        by_seed = {seed: out for part, outs in zip(parts, done) for seed, out in zip(part, outs)}
+        results = [by_seed[seed] for seed in seeds]
         peaks = []
         for seed, (peak, steps, wall) in enumerate(results):
             peaks.append(peak)
