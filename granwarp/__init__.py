@@ -19,7 +19,7 @@ from .builder import Material, ModelBuilder
 from .config import load_config
 from .contact import common_plane, plane_contact
 from .contacts import Contacts
-from .ensemble import Ensemble, EnsembleResult
+from .ensemble import Ensemble, EnsembleResult, resume_ensemble
 from .errors import ConfigError, GranwarpError, MeshError
 from .fragments import find_fragments, sieve
 from .mesh import TetMesh, instance_grains, load_mesh, mesh_sphere, random_quaternions
@@ -57,6 +57,7 @@ __all__ = [
     "mesh_sphere",
     "plane_contact",
     "random_quaternions",
+    "resume_ensemble",
     "resume_simulation",
     "read_history",
     "sieve",

@@ -33,13 +33,15 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from .config import Config
+from . import config as config_mod
+from .checkpoint import CHECKPOINT_NAME, check_resume_config, load_checkpoint, read_checkpoint, save_checkpoint
+from .config import Config, load_config
 from .crush import PlateRig
 from .diagnostics import energy_reference
-from .errors import ConfigError
+from .errors import ConfigError, GranwarpError
 from .output import atomic_write_text, have_matplotlib, read_history, write_json
 from .progress import Progress
-from .recorder import Recorder
+from .recorder import Recorder, config_header
 from .reports import plot_ensemble_load_displacement
 from .scene import world_config, world_seeds
 from .simulation import Simulation, _on_grid
@@ -132,7 +134,7 @@ class EnsembleResult:
     summary: dict
     world_summaries: list
     #: True when the run stopped early on request (Ctrl-C / SIGTERM): the worlds' histories and frames so
-    #: far are written, no summaries (an ensemble has no checkpoint yet)
+    #: far and the checkpoint are written, no summaries (:func:`resume_ensemble` goes on)
     interrupted: bool = False
 
 
@@ -154,6 +156,31 @@ class Ensemble:
         self.worlds = [
             WorldRun(self.sim, k, seed, out / f"world_{k:03d}" if out is not None else None) for k, seed in enumerate(self.seeds)
         ]
+        self.sim.ensemble = self
+        #: True when the state came from a checkpoint (:func:`resume_ensemble`)
+        self.resumed = False
+
+    def world_extra(self) -> list:
+        """The worlds' bookkeeping a checkpoint keeps (JSON-able)."""
+        return [
+            {"final_step": w.final_step, "stop_reason": w.stop_reason, "finished": w.finished, "pvd": [[t, n] for t, n in w.pvd],
+             "frame_index": w.frame_index, "rig_warned": w.rig.warned, "energy_reference": dict(w.energy_reference)}
+            for w in self.worlds
+        ]
+
+    def set_world_extra(self, worlds: list):
+        """Put back what :meth:`world_extra` returned."""
+        if len(worlds) != len(self.worlds):
+            raise ConfigError(f"the checkpoint holds {len(worlds)} worlds, the ensemble {len(self.worlds)}: resume with the same [ensemble]")
+        for w, e in zip(self.worlds, worlds):
+            w.final_step = e["final_step"]
+            w.stop_reason = e["stop_reason"]
+            w.finished = bool(e["finished"])
+            w.pvd = [(float(t), str(n)) for t, n in e["pvd"]]
+            w.frame_index = int(e["frame_index"])
+            w.rig.warned = bool(e["rig_warned"])
+            w.energy_reference = {k: float(v) for k, v in e["energy_reference"].items()}
+            w.resumed = True
 
     def _update_stops(self):
         """Mark the worlds that stopped in the last chunk: their last step and the reason."""
@@ -175,9 +202,24 @@ class Ensemble:
         every = sim.history_every()
         frames = self.cfg.output.frames
         frame_every = _on_grid(total / frames, every) if frames else 0
+        if self.resumed and all(run.finished for run in self.worlds):
+            raise ConfigError("every world of this ensemble has stopped already (at its stop rule): there is nothing to go on with")
+        if self.resumed and sim.step_count >= total:
+            raise ConfigError(
+                f"simulation.duration = {self.cfg.simulation.duration:g} s: the ensemble already reached t = {sim.time:.6g} s "
+                f"(step {sim.step_count}); pass --set simulation.duration=... beyond it to go on"
+            )
+        out = self.out_dir
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(out / "config.toml", config_header(sim.material_source) + config_mod.dumps(self.cfg))
         recorders = [Recorder(run) for run in self.worlds]
         for rec in recorders:
             rec.open()
+        interval = self.cfg.output.checkpoint_interval
+        checkpoint_every = _on_grid(interval / sim.dt, every) if interval else 0
+        wall_interval = float(self.cfg.output.checkpoint_wall_interval or 0.0)
+        last_checkpoint = time.monotonic()
         progress = Progress(sim.model.block_count, sim.stop_fraction, quiet=self.quiet)
 
         def broken():
@@ -193,8 +235,9 @@ class Ensemble:
 
         interrupted = False
         try:
-            for run, rec in zip(self.worlds, recorders):
-                record(run, rec, False)
+            if not self.resumed:
+                for run, rec in zip(self.worlds, recorders):
+                    record(run, rec, False)
             progress.start(sim.step_count)
             while sim.step_count < total and not sim.stopped:
                 target = min(total, (sim.step_count // every + 1) * every)
@@ -211,6 +254,11 @@ class Ensemble:
                         run.finished = True
                     elif sim.step_count == target:
                         record(run, rec, sim.step_count == total)
+                if out is not None and sim.step_count == target and sim.step_count < total and not sim.stopped:
+                    on_interval = checkpoint_every and sim.step_count % checkpoint_every == 0
+                    if on_interval or (wall_interval > 0.0 and time.monotonic() - last_checkpoint >= wall_interval):
+                        save_checkpoint(out / CHECKPOINT_NAME, sim)
+                        last_checkpoint = time.monotonic()
                 progress.update(sim.step_count, sim.time, sim.stepping_seconds, broken)
                 if sim.stop_requested and sim.step_count < total and not sim.stopped:
                     interrupted = True
@@ -220,6 +268,8 @@ class Ensemble:
             for rec in recorders:
                 rec.close()
             progress.close()
+        if out is not None:
+            save_checkpoint(out / CHECKPOINT_NAME, sim)
         if interrupted:
             return EnsembleResult(self.out_dir, {"steps": sim.step_count, "world_count": len(self.worlds)}, [], interrupted=True)
         summaries = []
@@ -239,6 +289,33 @@ class Ensemble:
             if sim.rig.active and have_matplotlib():
                 plot_ensemble_load_displacement(histories, self.out_dir / "ensemble_load_displacement.png", title=self.out_dir.name)
         return EnsembleResult(self.out_dir, summary, summaries)
+
+
+def is_ensemble_folder(run_dir) -> bool:
+    """True when ``run_dir`` holds an ensemble's outputs (its ``config.toml`` has an ``[ensemble]``)."""
+    path = Path(run_dir) / "config.toml"
+    if not path.is_file():
+        return False
+    try:
+        return load_config(path).ensemble is not None
+    except GranwarpError:
+        return False
+
+
+def resume_ensemble(run_dir, overrides=(), quiet=True) -> Ensemble:
+    """An :class:`Ensemble` ready to continue the ensemble in ``run_dir`` from its checkpoint (the
+    config is ``run_dir/config.toml`` with ``overrides``, which may change only what a resume may,
+    :data:`granwarp.checkpoint.RESUME_FREE_KEYS`); ``run()`` then appends to the worlds' outputs."""
+    run_dir = Path(run_dir)
+    path = run_dir / CHECKPOINT_NAME
+    data = read_checkpoint(path)
+    cfg = load_config(run_dir / "config.toml", overrides)
+    check_resume_config(str(data["config"]), cfg, path)
+    ensemble = Ensemble(cfg, out_dir=run_dir, quiet=quiet)
+    load_checkpoint(path, ensemble.sim, data)
+    ensemble.sim.resumed = True
+    ensemble.resumed = True
+    return ensemble
 
 
 def ensemble_summary(summaries: list, seeds: list, sim) -> dict:

@@ -140,6 +140,9 @@ class Simulation:
         self.pvd = []
         self._history_every = None
         self._total_steps = None
+        #: the :class:`granwarp.Ensemble` recording this simulation's worlds (None: a run of its own):
+        #: checkpoints keep its worlds' bookkeeping (``world_extra`` / ``set_world_extra``)
+        self.ensemble = None
 
     # ------------------------------------------------------------------ run bookkeeping
     def extra_state(self) -> dict:
@@ -162,6 +165,7 @@ class Simulation:
             "stopped": self.stopped,
             "rig_warned": self.rig.warned,
             "energy_reference": dict(self.energy_reference),
+            "worlds": self.ensemble.world_extra() if self.ensemble is not None else None,
         }
 
     def set_extra_state(self, extra: dict):
@@ -181,6 +185,10 @@ class Simulation:
         self._plate_speed_stale = True
         self.rig.warned = bool(extra["rig_warned"])
         self.energy_reference = {k: float(v) for k, v in extra["energy_reference"].items()}
+        if self.ensemble is not None:
+            if not extra.get("worlds"):
+                raise ConfigError("the checkpoint is of a single run, not of an ensemble: resume it without [ensemble]")
+            self.ensemble.set_world_extra(extra["worlds"])
 
     def stop_fraction(self) -> float:
         """How far the run is toward its stop criterion, 0..1 (the progress bar shows it): the

@@ -162,3 +162,25 @@ def test_simulation_run_refuses_an_ensemble(tmp_path):
     sim = gw.Simulation(_config(tmp_path, ["ensemble.count=2"]))
     with pytest.raises(gw.GranwarpError, match="Ensemble"):
         sim.run()
+
+
+def test_resumed_ensemble_matches_the_uninterrupted_one(tmp_path):
+    """Check that an ensemble run to 0.2 ms and resumed to its end gives every world the history and
+    final state of the uninterrupted run, bit for bit (two worlds stop before the break (steps 688 and 847), one after (1148))."""
+    over = ["ensemble.count=3", "simulation.seed=4"]
+    whole = gw.Ensemble(_config(tmp_path, over), out_dir=tmp_path / "whole")
+    whole.run()
+    path = tmp_path / "crush.toml"
+    args = ["run", str(path), "--out", str(tmp_path / "split"), "--quiet"] + [a for o in FAST_CRUSH + over for a in ("--set", o)]
+    assert main(args + ["--set", "simulation.duration=2.0e-4"]) == 0
+    assert main(["run", "--resume", str(tmp_path / "split"), "--quiet", "--set", "simulation.duration=0.006"]) == 0
+    for k in range(3):
+        a = gw.read_history(tmp_path / "whole" / f"world_{k:03d}" / "history.csv")
+        b = gw.read_history(tmp_path / "split" / f"world_{k:03d}" / "history.csv")
+        for column in a:
+            assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
+    resumed = gw.resume_ensemble(tmp_path / "split")
+    for name in State.array_names:
+        x, y = getattr(whole.sim.state, name).numpy(), getattr(resumed.sim.state, name).numpy()
+        if name != "step_counter":
+            assert x.tobytes() == y.tobytes(), name

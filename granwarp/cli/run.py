@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .. import output
 from ..config import load_config
-from ..ensemble import Ensemble
+from ..ensemble import Ensemble, is_ensemble_folder, resume_ensemble
 from ..errors import GranwarpError
 from ..output import check_run_folder, clear_run_outputs
 from ..simulation import Simulation, resume_simulation
@@ -93,6 +93,10 @@ def _start(args, overrides):
         if args.resume is not None:
             if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
                 raise GranwarpError("run --resume DIR writes into DIR: leave out --out (or give the same folder)")
+            if is_ensemble_folder(args.resume):
+                ensemble = resume_ensemble(args.resume, overrides, quiet=args.quiet)
+                stop.sim = ensemble.sim
+                return _run_ensemble(ensemble, args)
             sim = resume_simulation(args.resume, overrides, quiet=args.quiet)
         elif cfg.ensemble is not None:
             ensemble = Ensemble(cfg, out_dir=args.out, quiet=args.quiet)
@@ -123,6 +127,8 @@ def _run_ensemble(ensemble, args):
             world.rig.warned = True
     else:
         m = sim.model
+        if ensemble.resumed:
+            print(f"granwarp: resuming the ensemble at t = {sim.time:.6g} s (step {sim.step_count})", file=sys.stderr)
         print(
             f"granwarp: ensemble of {m.world_count} worlds: {m.block_count} blocks, {m.beam_count} beams, "
             f"{m.grain_count} grains on {m.device}; dt {sim.dt:.3g} s (critical {m.dt_critical:.3g} s)",
@@ -130,8 +136,9 @@ def _run_ensemble(ensemble, args):
         )
     result = ensemble.run()
     if result.interrupted:
-        print(f"granwarp: interrupted at step {sim.step_count}: the worlds' outputs so far are in {result.out_dir} "
-              "(an ensemble cannot be resumed yet)", file=sys.stderr)
+        print(f"granwarp: interrupted at t = {sim.time:.6g} s (step {sim.step_count}); checkpoint written; "
+              f"resume with: granwarp run --resume {result.out_dir} --set simulation.duration={sim.cfg.simulation.duration!r}",
+              file=sys.stderr)
         return 130
     if not args.quiet:
         s = result.summary
