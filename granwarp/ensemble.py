@@ -18,7 +18,8 @@ Python API::
 Outputs in ``DIR``: ``world_NNN/`` with the files of a run of its own (history, frames, fragments,
 sieves, summary), ``ensemble.csv`` (every history column's mean, standard deviation and 95%
 interval of the mean across the worlds, on a common plate-displacement grid for plate runs, else
-on the rows' times), ``ensemble_summary.json`` (``world_count``, the seeds, and each numeric figure
+on the rows' times), ``ensemble_sieve.csv`` and ``ensemble_sieve_by_height.csv`` (the same of the
+worlds' sieve curves, by parent-grain layer and by height, per aperture), ``ensemble_summary.json`` (``world_count``, the seeds, and each numeric figure
 of the worlds' summaries with its mean, standard deviation, 95% interval and values) and, for a
 plate run, ``ensemble_load_displacement.png`` (every world and the band).
 """
@@ -286,6 +287,10 @@ class Ensemble:
             write_json(self.out_dir / "ensemble_summary.json", summary)
             histories = [read_history(run.out_dir / "history.csv") for run in self.worlds]
             write_ensemble_csv(self.out_dir / "ensemble.csv", histories)
+            for name in ("sieve.csv", "sieve_by_height.csv"):
+                tables = [run.out_dir / name for run in self.worlds]
+                if all(t.is_file() for t in tables):
+                    write_ensemble_csv(self.out_dir / f"ensemble_{name}", [read_history(t) for t in tables], axis="aperture_mm")
             if sim.rig.active and have_matplotlib():
                 plot_ensemble_load_displacement(histories, self.out_dir / "ensemble_load_displacement.png", title=self.out_dir.name)
         return EnsembleResult(self.out_dir, summary, summaries)
@@ -353,14 +358,15 @@ def _flatten(summary: dict) -> dict:
     return out
 
 
-def write_ensemble_csv(path, histories: list):
+def write_ensemble_csv(path, histories: list, axis: str | None = None):
     """``ensemble.csv``: each history column's ``_mean``, ``_std``, ``_ci95_low`` and ``_ci95_high``
     across the worlds (``histories``: one dict of column arrays per world), with ``world_count`` (the
     worlds that reached the row). Plate runs are put on a common grid of plate displacement (m, the
     rows' mean spacing, up to the largest travel; each world linearly interpolated within its own
-    travel), other runs on the rows' times."""
-    plate = all("plate_displacement" in h for h in histories)
-    axis = "plate_displacement" if plate else "time"
+    travel), other runs on the rows' times; ``axis``: another column the tables share exactly (for
+    the sieve tables, ``aperture_mm``)."""
+    plate = axis is None and all("plate_displacement" in h for h in histories)
+    axis = axis or ("plate_displacement" if plate else "time")
     columns = [c for c in histories[0] if c != axis and all(c in h for h in histories)]
     if plate:
         travel = [np.asarray(h[axis], dtype=np.float64) for h in histories]
@@ -376,7 +382,7 @@ def write_ensemble_csv(path, histories: list):
                 rows.append(y)
             values[c] = np.array(rows)
     else:
-        times = [np.asarray(h["time"], dtype=np.float64) for h in histories]
+        times = [np.asarray(h[axis], dtype=np.float64) for h in histories]
         grid = np.unique(np.concatenate(times))
         values = {}
         for c in columns:

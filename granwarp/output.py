@@ -47,6 +47,8 @@ RUN_FILES = (
     "sieve.png",
     "load_displacement.png",
     "ensemble.csv",
+    "ensemble_sieve.csv",
+    "ensemble_sieve_by_height.csv",
     "ensemble_summary.json",
     "ensemble_load_displacement.png",
 )

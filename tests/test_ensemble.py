@@ -141,6 +141,8 @@ def test_ensemble_outputs(tmp_path):
     header = lines[0].split(",")
     assert header[:2] == ["plate_displacement", "world_count"] and "plate_force_ci95_high" in header
     assert int(lines[1].split(",")[1]) == 2
+    sieve = (out / "ensemble_sieve.csv").read_text().splitlines()
+    assert sieve[0].startswith("aperture_mm,world_count,percent_passing_mean")
     assert main(args) == 2  # the folder holds a run now
 
 
