@@ -16,7 +16,7 @@ from .mesh import matrix_to_quat
 from .model import Model
 from .packing import box_walls
 
-#: walls of one model at most: ``State.block_wall_mask`` keeps one bit per wall in an int32
+#: walls of one world at most: ``State.block_wall_mask`` keeps one bit per wall of the block's world in an int32
 MAX_WALLS = 31
 
 #: second word of the Weibull strengths' seed (``[strength_seed, WEIBULL_STREAM]``): a stream of its
@@ -287,8 +287,8 @@ class ModelBuilder:
         kn = mat.contact_stiffness if mat.contact_stiffness is not None else default_contact_stiffness(mat, h_block)
         ks_ratio = mat.shear_stiffness_ratio if mat.shear_stiffness_ratio is not None else 1.0 / (2.0 * (1.0 + mat.poisson))
 
-        if len(self.walls) > MAX_WALLS:
-            raise ConfigError(f"{len(self.walls)} walls (container, plate and [[walls]] together): at most {MAX_WALLS}; merge or drop some")
+        if worlds["wall_count"] > MAX_WALLS:
+            raise ConfigError(f"{worlds['wall_count']} walls (container, plate and [[walls]] together): at most {MAX_WALLS}; merge or drop some")
         model = Model()
         model.device = wp.get_device(device)
         model.block_count = len(tets)

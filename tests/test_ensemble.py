@@ -186,3 +186,26 @@ def test_resumed_ensemble_matches_the_uninterrupted_one(tmp_path):
         x, y = getattr(whole.sim.state, name).numpy(), getattr(resumed.sim.state, name).numpy()
         if name != "step_counter":
             assert x.tobytes() == y.tobytes(), name
+
+
+def test_wall_limit_is_per_world():
+    """Check that the 31-wall limit (one mask bit per wall) counts the walls of one world: 16 worlds of
+    two walls build, one world of 32 walls is refused with one line."""
+    from granwarp.mesh import mesh_sphere
+
+    mesh = mesh_sphere(0.02, 0.008)
+    builder = gw.ModelBuilder(gw.Material(unbreakable=True))
+    for w in range(16):
+        if w:
+            builder.begin_world()
+        builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
+        builder.add_wall((0.0, 0.0, -0.0101), (0.0, 0.0, 1.0))
+        builder.add_wall((0.0, 0.0, 0.0101), (0.0, 0.0, -1.0))
+    model = builder.finalize("cpu")
+    assert model.wall_count == 32 and model.world_wall_count == 2
+    builder = gw.ModelBuilder(gw.Material(unbreakable=True))
+    builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
+    for k in range(32):
+        builder.add_wall((0.0, 0.0, -0.0101 - k * 1e-3), (0.0, 0.0, 1.0))
+    with pytest.raises(gw.ConfigError, match="at most 31"):
+        builder.finalize("cpu")
