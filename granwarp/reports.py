@@ -100,6 +100,14 @@ def plot_sieve(path, result: SieveResult) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _write_png(fig, path, dpi=110) -> None:
+    """Lay out ``fig`` and write it to ``path`` as a PNG, atomically."""
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def plot_load_displacement(history: dict, path, title: str = "") -> None:
     """Write the load-displacement picture: plate force (kN) against plate displacement (mm), and
     the measuring points' forces beside it when there are any."""
@@ -129,10 +137,7 @@ def plot_load_displacement(history: dict, path, title: str = "") -> None:
         ax2.set_title("measuring points on the base")
         ax2.grid(alpha=0.3)
         ax2.legend()
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    _write_png(fig, path)
 
 
 def plot_ensemble_load_displacement(histories: list, path, title: str = "") -> None:
@@ -162,7 +167,4 @@ def plot_ensemble_load_displacement(histories: list, path, title: str = "") -> N
     ax.set_title(title or "load-displacement")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
+    _write_png(fig, path)
