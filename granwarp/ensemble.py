@@ -45,7 +45,7 @@ from .progress import Progress
 from .recorder import Recorder, config_header
 from .reports import plot_ensemble_load_displacement
 from .scene import world_config, world_seeds
-from .simulation import Simulation, _on_grid
+from .simulation import Simulation, steps_on_grid
 from .worlds import WorldContacts, world_model, world_ranges, world_state
 
 #: two-sided 95% quantiles of Student's t by degrees of freedom (1-30); beyond, interpolated in 1/df to 1.96
@@ -202,7 +202,7 @@ class Ensemble:
         last_reason = "stop_displacement" if sim._stops_on_travel() else "duration"
         every = sim.history_every()
         frames = self.cfg.output.frames
-        frame_every = _on_grid(total / frames, every) if frames else 0
+        frame_every = steps_on_grid(total / frames, every) if frames else 0
         if self.resumed and all(run.finished for run in self.worlds):
             raise ConfigError("every world of this ensemble has stopped already (at its stop rule): there is nothing to go on with")
         if self.resumed and sim.step_count >= total:
@@ -218,7 +218,7 @@ class Ensemble:
         for rec in recorders:
             rec.open()
         interval = self.cfg.output.checkpoint_interval
-        checkpoint_every = _on_grid(interval / sim.dt, every) if interval else 0
+        checkpoint_every = steps_on_grid(interval / sim.dt, every) if interval else 0
         wall_interval = float(self.cfg.output.checkpoint_wall_interval or 0.0)
         last_checkpoint = time.monotonic()
         progress = Progress(sim.model.block_count, sim.stop_fraction, quiet=self.quiet)

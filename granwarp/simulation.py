@@ -57,7 +57,7 @@ class RunResult:
     interrupted: bool = False
 
 
-def _on_grid(steps: float, every: int) -> int:
+def steps_on_grid(steps: float, every: int) -> int:
     """``steps`` rounded up to a whole number (>= 1) of ``every`` steps."""
     return every * max(1, math.ceil(steps / every - 1e-9))
 
@@ -402,9 +402,9 @@ class Simulation:
             )
         every = self.history_every()
         frames = cfg.output.frames
-        frame_every = _on_grid(total / frames, every) if frames else 0
+        frame_every = steps_on_grid(total / frames, every) if frames else 0
         interval = cfg.output.checkpoint_interval
-        checkpoint_every = _on_grid(interval / dt, every) if interval else 0
+        checkpoint_every = steps_on_grid(interval / dt, every) if interval else 0
         wall_interval = float(cfg.output.checkpoint_wall_interval or 0.0)
         out = self.out_dir
         recorder = Recorder(self)
