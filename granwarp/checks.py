@@ -109,6 +109,25 @@ def seed_list(v, key):
     return seeds
 
 
+#: the keys ``ensemble.vary`` may vary across worlds
+VARIABLE_KEYS = ("plate.velocity",)
+
+
+def vary_table(v, key):
+    """One key of :data:`VARIABLE_KEYS` with a non-empty list of distinct positive values."""
+    if not isinstance(v, dict) or len(v) != 1:
+        raise ConfigError(f'{key} must be a table of one key, e.g. {{ "plate.velocity" = [0.5, 0.25] }} (got {v!r})')
+    (name, values), = v.items()
+    if name not in VARIABLE_KEYS:
+        raise ConfigError(f"{key}: '{name}' cannot be varied across worlds; one of: {', '.join(VARIABLE_KEYS)}")
+    if not isinstance(values, (list, tuple)) or not values:
+        raise ConfigError(f"{key}.{name} must be a non-empty list of values (got {values!r})")
+    out = [positive(x, f"{key}.{name}[{k}]") for k, x in enumerate(values)]
+    if len(set(out)) != len(out):
+        raise ConfigError(f"{key}.{name} lists a value twice (got {out})")
+    return {name: out}
+
+
 def string(v, key):
     if not isinstance(v, str):
         raise ConfigError(f"{key} must be a string (got {v!r})")

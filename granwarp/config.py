@@ -36,6 +36,7 @@ from .checks import (
     setting,
     string,
     unit_interval,
+    vary_table,
     vec3,
     vec3_list,
     vec3_or_list,
@@ -156,12 +157,26 @@ class EnsembleConfig:
 
     count: int | None = setting(None, optional(integer_ge(1)), "", "number of worlds; world k runs with simulation.seed + k (orientations, packing, bond strengths)")
     seeds: list | None = setting(None, optional(seed_list), "", "the worlds' seeds, instead of count")
+    vary: dict | None = setting(
+        None, optional(vary_table), "",
+        'one setting crossed with the seeds, e.g. { "plate.velocity" = [0.5, 0.25] }: a world per value and seed, '
+        "grouped by value in the outputs (only plate.velocity for now)",
+    )
 
     def world_seeds(self, seed: int) -> list:
-        """The seeds of the worlds for the base ``simulation.seed``."""
+        """The seeds of one group of worlds for the base ``simulation.seed``."""
         if self.seeds is not None:
             return list(self.seeds)
         return [seed + k for k in range(self.count)]
+
+    def worlds(self, seed: int) -> list:
+        """``(seed, overrides)`` of every world in world order: for each value of ``vary`` (group by
+        group), the seeds; ``overrides`` maps ``section.key`` to the world's value (empty without ``vary``)."""
+        seeds = self.world_seeds(seed)
+        if not self.vary:
+            return [(s, {}) for s in seeds]
+        (name, values), = self.vary.items()
+        return [(s, {name: v}) for v in values for s in seeds]
 
 
 @dataclass(kw_only=True)
@@ -340,6 +355,8 @@ def _cross_check(cfg: Config):
     if ens is not None:
         if (ens.count is None) == (ens.seeds is None):
             raise ConfigError("[ensemble] needs one of ensemble.count (worlds with seeds simulation.seed + k) or ensemble.seeds (a list)")
+        if ens.vary and "plate.velocity" in ens.vary and cfg.plate is None:
+            raise ConfigError("ensemble.vary varies plate.velocity: add a [plate]")
     wall_names = {w.name for w in cfg.walls if w.name} | ({"base"} if box is not None else set())
     seen = set()
     for k, mp in enumerate(cfg.measuring_points):
@@ -450,6 +467,8 @@ def _toml_value(v):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_value(str(k))} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 

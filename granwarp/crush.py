@@ -77,13 +77,15 @@ class PlateRig:
             return self.speed
         return self.speed * max(t, 0.0) / self.ramp_time
 
-    def steps_to_travel(self, distance: float, dt: float) -> int:
-        """Steps the plate needs to travel ``distance`` (m) from the start, the ramp included."""
-        ramp_travel = 0.5 * self.speed * self.ramp_time
+    def steps_to_travel(self, distance: float, dt: float, speed: float | None = None) -> int:
+        """Steps the plate needs to travel ``distance`` (m) from the start, the ramp included, at its
+        speed (or at ``speed`` m/s)."""
+        speed = self.speed if speed is None else speed
+        ramp_travel = 0.5 * speed * self.ramp_time
         if distance >= ramp_travel:
-            t = (distance - ramp_travel) / self.speed + self.ramp_time
+            t = (distance - ramp_travel) / speed + self.ramp_time
         else:
-            t = math.sqrt(2.0 * distance * self.ramp_time / self.speed)
+            t = math.sqrt(2.0 * distance * self.ramp_time / speed)
         return int(math.ceil(t / dt - 1e-9))
 
     def inertial_number(self, plate_force: float, plate_position: float) -> float:

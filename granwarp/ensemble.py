@@ -44,7 +44,7 @@ from .output import atomic_write_text, have_matplotlib, read_history, write_json
 from .progress import Progress
 from .recorder import Recorder, config_header
 from .reports import plot_ensemble_load_displacement
-from .scene import world_config, world_seeds
+from .scene import ensemble_worlds, world_config
 from .simulation import Simulation, steps_on_grid
 from .worlds import WorldContacts, world_model, world_ranges, world_state
 
@@ -81,15 +81,17 @@ class WorldRun:
     contacts, plate rig, configuration (its seed), output folder and frame list; ``step_count`` and
     ``time`` stop at the world's last step."""
 
-    def __init__(self, sim: Simulation, world: int, seed: int, out_dir):
+    def __init__(self, sim: Simulation, world: int, seed: int, out_dir, overrides: dict | None = None):
         self.sim = sim
         self.world = world
         self.seed = seed
+        #: the world's varied values (``ensemble.vary``: ``section.key`` -> value; empty without)
+        self.overrides = dict(overrides or {})
         self.model = world_model(sim.model, world)
         self.state = world_state(sim.model, sim.state, world)
         self.contacts = WorldContacts(sim.contacts, world) if sim.contacts is not None else None
         self.control = sim.control
-        self.cfg = world_config(sim.cfg, seed)
+        self.cfg = world_config(sim.cfg, seed, self.overrides)
         g0, g1 = world_ranges(sim.model, world)["grain"]
         self.rig = PlateRig(self.cfg, self.model, sim.grain_diameter[g0:g1])
         self.dt = sim.dt
@@ -152,10 +154,11 @@ class Ensemble:
         self.quiet = quiet
         self.sim = Simulation(cfg, out_dir=None, device=device, quiet=quiet)
         self.cfg = self.sim.cfg
-        self.seeds = world_seeds(self.cfg)
+        layout = ensemble_worlds(self.cfg)
+        self.seeds = [seed for seed, _ in layout]
         out = self.out_dir
         self.worlds = [
-            WorldRun(self.sim, k, seed, out / f"world_{k:03d}" if out is not None else None) for k, seed in enumerate(self.seeds)
+            WorldRun(self.sim, k, seed, out / f"world_{k:03d}" if out is not None else None, over) for k, (seed, over) in enumerate(layout)
         ]
         self.sim.ensemble = self
         #: True when the state came from a checkpoint (:func:`resume_ensemble`)
@@ -228,7 +231,7 @@ class Ensemble:
 
         def record(run, rec, last):
             for r in self.worlds:
-                r.rig.current_speed = sim.rig.current_speed
+                r.rig.current_speed = float(sim.world_current_speed[r.world])
             rec.row()
             if frame_every and (run.step_count % frame_every == 0 or last):
                 if not run.pvd or run.pvd[-1][0] != run.time:
@@ -282,18 +285,43 @@ class Ensemble:
             if run.out_dir is not None:
                 write_json(run.out_dir / "summary.json", summary)
             summaries.append(summary)
-        summary = ensemble_summary(summaries, self.seeds, sim)
+        groups = self.groups()
+        if len(groups) == 1:
+            summary = ensemble_summary(summaries, self.seeds, sim)
+        else:
+            summary = ensemble_summary([], self.seeds, sim)
+            summary["vary"] = dict(self.cfg.ensemble.vary)
+            summary["groups"] = [
+                dict(ensemble_summary([summaries[k] for k in members], [self.seeds[k] for k in members], sim), vary=value, worlds=members)
+                for value, members in groups
+            ]
         if self.out_dir is not None:
             write_json(self.out_dir / "ensemble_summary.json", summary)
-            histories = [read_history(run.out_dir / "history.csv") for run in self.worlds]
-            write_ensemble_csv(self.out_dir / "ensemble.csv", histories)
-            for name in ("sieve.csv", "sieve_by_height.csv"):
-                tables = [run.out_dir / name for run in self.worlds]
-                if all(t.is_file() for t in tables):
-                    write_ensemble_csv(self.out_dir / f"ensemble_{name}", [read_history(t) for t in tables], axis="aperture_mm")
-            if sim.rig.active and have_matplotlib():
-                plot_ensemble_load_displacement(histories, self.out_dir / "ensemble_load_displacement.png", title=self.out_dir.name)
+            for g, (_, members) in enumerate(groups):
+                self._write_group(members, "" if len(groups) == 1 else f"_{g:02d}")
         return EnsembleResult(self.out_dir, summary, summaries)
+
+    def groups(self) -> list:
+        """``(overrides, world indices)`` per group of worlds: one group of all without
+        ``ensemble.vary``, else one per varied value (in the order of its values)."""
+        groups = {}
+        for k, run in enumerate(self.worlds):
+            groups.setdefault(tuple(sorted(run.overrides.items())), []).append(k)
+        return [(dict(key), members) for key, members in groups.items()]
+
+    def _write_group(self, members: list, suffix: str):
+        """The ensemble tables and picture of the worlds ``members``, their names ending in ``suffix``."""
+        out = self.out_dir
+        worlds = [self.worlds[k] for k in members]
+        histories = [read_history(run.out_dir / "history.csv") for run in worlds]
+        write_ensemble_csv(out / f"ensemble{suffix}.csv", histories)
+        for name in ("sieve", "sieve_by_height"):
+            tables = [run.out_dir / f"{name}.csv" for run in worlds]
+            if all(t.is_file() for t in tables):
+                write_ensemble_csv(out / f"ensemble_{name}{suffix}.csv", [read_history(t) for t in tables], axis="aperture_mm")
+        if self.sim.rig.active and have_matplotlib():
+            title = out.name + (f" ({', '.join(f'{k} = {v:g}' for k, v in worlds[0].overrides.items())})" if suffix else "")
+            plot_ensemble_load_displacement(histories, out / f"ensemble_load_displacement{suffix}.png", title=title)
 
 
 def is_ensemble_folder(run_dir) -> bool:
@@ -340,7 +368,7 @@ def ensemble_summary(summaries: list, seeds: list, sim) -> dict:
         "figures": {},
     }
     flat = [_flatten(s) for s in summaries]
-    keys = [k for k in flat[0] if all(k in f for f in flat)]
+    keys = [k for k in flat[0] if all(k in f for f in flat)] if flat else []
     for key in keys:
         values = [f[key] for f in flat]
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):

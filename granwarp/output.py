@@ -56,6 +56,8 @@ RUN_FILES = (
 RUN_FOLDERS = ("frames",)
 #: glob pattern of an ensemble's world folders
 WORLD_FOLDERS = "world_[0-9][0-9][0-9]"
+#: glob pattern of the per-group files of an ensemble with ``ensemble.vary`` (``ensemble_00.csv``, ...)
+GROUP_FILES = "ensemble*_[0-9][0-9].*"
 #: folders of the commands that read a run (``granwarp render``, ``granwarp sieve``), glob patterns
 DERIVED_FOLDERS = ("render", "sieve_frame_*")
 
@@ -358,6 +360,7 @@ def run_outputs(folder) -> list[Path]:
             found.add(p)
     for pattern in DERIVED_FOLDERS + (WORLD_FOLDERS,):
         found.update(p for p in folder.glob(pattern) if p.is_dir() and not p.is_symlink())
+    found.update(p for p in folder.glob(GROUP_FILES) if p.is_file())
     stems = tuple(f".{n}." for n in RUN_FILES) + tuple(f".{n.rsplit('.', 1)[0]}." for n in RUN_FILES) + (".granwarp-probe.",)
     found.update(p for p in folder.glob(".*.tmp*") if p.is_file() and p.name.startswith(stems))
     return sorted(found)
@@ -367,7 +370,9 @@ def holds_run(folder) -> list[str]:
     """Names of the run files and folders in ``folder`` (empty when it holds no run)."""
     folder = Path(folder)
     found = [n for n in RUN_FILES + RUN_FOLDERS if (folder / n).exists() or (folder / n).is_symlink()]
-    return found + sorted(p.name for p in folder.glob(WORLD_FOLDERS) if p.is_dir()) if folder.is_dir() else found
+    if not folder.is_dir():
+        return found
+    return found + sorted(p.name for p in folder.glob(WORLD_FOLDERS) if p.is_dir()) + sorted(p.name for p in folder.glob(GROUP_FILES) if p.is_file())
 
 
 def check_run_folder(out, overwrite=False, keep=(), option="--out") -> Path:

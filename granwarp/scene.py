@@ -132,18 +132,28 @@ def _per_grain(value, count):
     return np.broadcast_to(arr, (count, 3)) if arr.ndim == 1 else arr
 
 
-def world_config(cfg: Config, seed: int) -> Config:
-    """The configuration of one world of an ensemble: ``cfg`` with ``simulation.seed = seed`` and no
-    ``[ensemble]`` (the single run the world reproduces)."""
+def world_config(cfg: Config, seed: int, overrides: dict | None = None) -> Config:
+    """The configuration of one world of an ensemble: ``cfg`` with ``simulation.seed = seed``, the
+    world's varied values (``overrides``: ``section.key`` -> value, :meth:`EnsembleConfig.worlds`) and
+    no ``[ensemble]`` (the single run the world reproduces)."""
     out = copy.deepcopy(cfg)
     out.simulation.seed = int(seed)
+    for name, value in (overrides or {}).items():
+        section, key = name.split(".")
+        setattr(getattr(out, section), key, value)
     out.ensemble = None
     return out
 
 
+def ensemble_worlds(cfg: Config) -> list:
+    """``(seed, overrides)`` of the worlds of ``cfg`` (:meth:`granwarp.config.EnsembleConfig.worlds`);
+    one world of ``simulation.seed`` without an ``[ensemble]``."""
+    return cfg.ensemble.worlds(cfg.simulation.seed) if cfg.ensemble is not None else [(cfg.simulation.seed, {})]
+
+
 def world_seeds(cfg: Config) -> list:
-    """The seeds of the worlds of ``cfg``: ``[simulation.seed]`` without an ``[ensemble]``."""
-    return cfg.ensemble.world_seeds(cfg.simulation.seed) if cfg.ensemble is not None else [cfg.simulation.seed]
+    """The seeds of the worlds of ``cfg``, in world order."""
+    return [seed for seed, _ in ensemble_worlds(cfg)]
 
 
 def _add_world(builder: ModelBuilder, cfg: Config, grains) -> None:
@@ -194,7 +204,7 @@ def build_scene(cfg: Config, device: str) -> Scene:
     and ``model.base_wall`` index them (-1 when absent). With an ``[ensemble]`` every world is the
     scene of its seed (:func:`world_config`), built in world order, each with its own walls."""
     check_block_budget(cfg)
-    scene = build_worlds([world_config(cfg, seed) for seed in world_seeds(cfg)], device)
+    scene = build_worlds([world_config(cfg, seed, over) for seed, over in ensemble_worlds(cfg)], device)
     scene.config = _resolved(cfg, scene.model.material)
     return scene
 

@@ -140,7 +140,7 @@ def check_block_budget(cfg: dict) -> int:
     blocks, how = estimate_blocks(cfg)
     ens = getattr(cfg, "ensemble", None)
     if ens is not None:
-        worlds = len(ens.world_seeds(cfg.simulation.seed))
+        worlds = len(ens.worlds(cfg.simulation.seed))
         blocks, how = blocks * worlds, f"{how}, times {worlds} worlds"
     limit = cfg.simulation.max_blocks
     if limit == "auto":

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import warp as wp
 
 from .checkpoint import (
@@ -42,7 +43,7 @@ from .fpu import flush_subnormals
 from .model import NO_STEP_LIMIT
 from .progress import Progress
 from .recorder import Recorder
-from .scene import build_scene, choose_dt
+from .scene import build_scene, choose_dt, ensemble_worlds
 from .solver import Solver
 
 
@@ -106,6 +107,13 @@ class Simulation:
         #: plate speed); during ``plate.ramp_time`` the speed is set before each chunk of steps (chunks
         #: then last at most 1/32 of the ramp), from the chunk's mid time
         self._plate_speed_stale = True
+        #: each world's plate speed at full speed (m/s: its plate.velocity, ``ensemble.vary``), and now
+        worlds = ensemble_worlds(cfg)
+        if self.rig.active and len(worlds) == self.model.world_count:
+            self.world_plate_speed = np.array([float(over.get("plate.velocity", self.rig.speed)) for _, over in worlds])
+        else:
+            self.world_plate_speed = np.full(self.model.world_count, self.rig.speed if self.rig.active else 0.0)
+        self.world_current_speed = np.zeros(self.model.world_count)
         if self.rig.active:
             self._set_plate_speed(self.rig.speed_at(0.0))  # the full speed without a ramp
         #: the plate load reached plate.stop_force (the run ends)
@@ -116,8 +124,8 @@ class Simulation:
         # an ensemble reads its worlds' stops after every chunk (each world freezes on the device)
         self._stop_watch = self.model.plate_stop_force < 1.0e38 or self.model.world_count > 1
         if self.model.world_count > 1 and self.rig.active and cfg.plate.stop_displacement is not None:
-            travel = self.rig.steps_to_travel(cfg.plate.stop_displacement, self.dt)
-            self.control.world_step_limit.fill_(max(1, min(travel, NO_STEP_LIMIT)))
+            limits = [max(1, min(travel, NO_STEP_LIMIT)) for travel in self._world_travel_steps()]
+            self.control.world_step_limit.assign(np.array(limits, dtype=np.int32))
         self._backup = self.model.state()
         #: steps a chunk may take before the skin (and the stop force) is checked
         self._chunk_limit = 64
@@ -223,14 +231,19 @@ class Simulation:
             self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)
 
     def _set_plate_speed(self, speed: float):
-        """Set every world's plate to move at ``speed`` (m/s) along its normal."""
+        """Set the plate to move at ``speed`` (m/s, a value of ``rig.speed_at``) along its normal; every
+        world's plate at its own speed scaled alike (:attr:`world_plate_speed`)."""
         if self._plate_speed_stale or speed != self.rig.current_speed:
             plates = self.model.host["world_plate_wall"]
-            plates = plates[plates >= 0]
+            own = self.world_plate_speed
+            # full speed: each world's own value, exactly; in the ramp the worlds at the base speed take
+            # ``speed`` itself, the others theirs scaled alike
+            speeds = own if speed == self.rig.speed else np.where(own == self.rig.speed, speed, own * (speed / self.rig.speed))
             v = self.control.wall_velocity.numpy()
-            v[plates] = self.model.host["wall_normal"][plates] * speed
+            v[plates] = self.model.host["wall_normal"][plates] * speeds[:, None]
             self.control.wall_velocity.assign(v)
             self.rig.current_speed = speed
+            self.world_current_speed = np.asarray(speeds, dtype=np.float64)
             self._plate_speed_stale = False
 
     def _ramp(self, n: int) -> int:
@@ -325,18 +338,24 @@ class Simulation:
                 break
         return done
 
+    def _world_travel_steps(self) -> list:
+        """Steps each world's plate takes to travel ``plate.stop_displacement`` at its own speed."""
+        distance = self.cfg.plate.stop_displacement
+        return [self.rig.steps_to_travel(distance, self.dt, speed=float(v)) for v in self.world_plate_speed]
+
     def _stops_on_travel(self) -> bool:
-        """True when ``plate.stop_displacement`` ends the run before ``simulation.duration``."""
+        """True when ``plate.stop_displacement`` ends the run (every world's plate) before ``simulation.duration``."""
         plate = self.cfg.plate
         if not self.rig.active or plate.stop_displacement is None:
             return False
-        return self.rig.steps_to_travel(plate.stop_displacement, self.dt) <= math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)
+        return max(self._world_travel_steps()) <= math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)
 
     def total_steps(self) -> int:
-        """Steps of the whole run: ``simulation.duration``, or fewer to ``plate.stop_displacement``."""
+        """Steps of the whole run: ``simulation.duration``, or fewer to ``plate.stop_displacement`` (the
+        slowest world's)."""
         total = max(1, int(math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)))
         if self._stops_on_travel():
-            total = max(1, self.rig.steps_to_travel(self.cfg.plate.stop_displacement, self.dt))
+            total = max(1, max(self._world_travel_steps()))
         return total
 
     def history_every(self) -> int:

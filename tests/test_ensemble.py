@@ -209,3 +209,23 @@ def test_wall_limit_is_per_world():
         builder.add_wall((0.0, 0.0, -0.0101 - k * 1e-3), (0.0, 0.0, 1.0))
     with pytest.raises(gw.ConfigError, match="at most 31"):
         builder.finalize("cpu")
+
+
+def test_varied_plate_speed_gives_each_world_its_single_run(tmp_path):
+    """Check that ensemble.vary = plate.velocity [0.5, 0.4] crossed with two seeds gives four worlds,
+    each bit-identical to the single run of its seed and speed (to 0.3 ms), and per-speed ensemble files."""
+    vary = 'ensemble.vary={"plate.velocity" = [0.5, 0.4]}'
+    short = ["simulation.duration=3.0e-4"]
+    result = gw.Ensemble(_config(tmp_path, ["ensemble.seeds=[4, 5]", vary] + short), out_dir=tmp_path / "ens").run()
+    assert [g["vary"] for g in result.summary["groups"]] == [{"plate.velocity": 0.5}, {"plate.velocity": 0.4}]
+    assert [g["worlds"] for g in result.summary["groups"]] == [[0, 1], [2, 3]]
+    for k, (seed, speed) in enumerate([(4, 0.5), (5, 0.5), (4, 0.4), (5, 0.4)]):
+        single = gw.Simulation(_config(tmp_path, [f"simulation.seed={seed}", f"plate.velocity={speed}"] + short), out_dir=tmp_path / f"s{k}")
+        single.run()
+        a = gw.read_history(tmp_path / "ens" / f"world_{k:03d}" / "history.csv")
+        b = gw.read_history(tmp_path / f"s{k}" / "history.csv")
+        for column in b:
+            assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
+    for name in ("ensemble_00.csv", "ensemble_01.csv", "ensemble_sieve_01.csv"):
+        assert (tmp_path / "ens" / name).is_file(), name
+    assert not (tmp_path / "ens" / "ensemble.csv").exists()
