@@ -301,6 +301,9 @@ def pvd_entries(run_dir) -> list[tuple[float, str]]:
     run_dir = Path(run_dir)
     pvd = run_dir / "frames.pvd"
     if not pvd.is_file():
+        worlds = sorted(p.name for p in run_dir.glob(WORLD_FOLDERS) if p.is_dir())
+        if worlds:
+            raise GranwarpError(f"{run_dir} holds an ensemble: its frames are in each world's folder, e.g. {run_dir / worlds[0]}")
         raise GranwarpError(f"no frames in {run_dir}: {pvd.name} not found (run with output.frames > 0)")
     try:
         root = ET.parse(pvd).getroot()

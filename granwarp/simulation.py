@@ -352,10 +352,11 @@ class Simulation:
 
     def total_steps(self) -> int:
         """Steps of the whole run: ``simulation.duration``, or fewer to ``plate.stop_displacement`` (the
-        slowest world's)."""
+        slowest world's); also what :meth:`stop_fraction` measures the progress against."""
         total = max(1, int(math.ceil(self.cfg.simulation.duration / self.dt - 1e-9)))
         if self._stops_on_travel():
             total = max(1, max(self._world_travel_steps()))
+        self._total_steps = total
         return total
 
     def history_every(self) -> int:
