@@ -304,10 +304,10 @@ def resumed_simulation(run_dir, device):
         overrides += ["plate.stop_force=1.0e30", "plate.stop_displacement=1.0e3"]
     sim = resume_simulation(run_dir, overrides, quiet=True)
     if sim.stopped:
-        # the run ended at its stop force: the checkpoint holds the trigger (``stopped`` and the state's
-        # stop_step), which ``advance`` obeys; clear it as ``Simulation.run`` does once the force is raised
-        sim.stopped = False
-        sim.state.stop_step.fill_(-1)
+        # the run ended at its stop force: the checkpoint holds the trigger (``stopped``, the state's
+        # stop_step and the frozen world), which ``advance`` and the kernels obey; clear it as
+        # ``Simulation.run`` does once the force is raised
+        sim.release_stop()
     return sim
 
 

@@ -203,6 +203,9 @@ class ModelBuilder:
             raise ConfigError("the model has a plate already: add_plate() once")
         if stop_force is not None and not stop_force > 0.0:
             raise ConfigError(f"plate.stop_force must be positive in N (got {stop_force})")
+        given = None if stop_force is None else float(stop_force)
+        if self.world > 0 and any(p >= 0 for p in self._world_plate) and given != self.plate_stop_force:
+            raise ConfigError(f"plate.stop_force: every world's plate needs the same stop force (got {given}, before {self.plate_stop_force})")
         point = np.zeros(3)
         point[axis] = position
         normal = np.zeros(3)
@@ -345,6 +348,9 @@ class ModelBuilder:
         model.measure_radius = arr(np.array([m[2] for m in mps], np.float32), float)
         model.measure_names = [m[3] for m in mps]
         model.measure_world = arr(np.array([m[4] for m in mps], np.int32), wp.int32)
+        for wall, _, _, name, world in mps:
+            if wall // max(worlds["wall_count"], 1) != world:
+                raise ConfigError(f"measuring_points '{name}': its wall {wall} is not a wall of its world {world}")
         per_world = worlds["wall_count"]
         plates, bases = [], []
         for w in range(worlds["count"]):

@@ -205,7 +205,8 @@ class Simulation:
         total = self._total_steps or max(1, math.ceil(self.cfg.simulation.duration / self.dt - 1e-9))
         fraction = self.step_count / total
         if self._stop_watch:
-            fraction = max(fraction, float(self.state.plate_peak_force.numpy()[0]) / self.model.plate_stop_force)
+            # an ensemble stops with its last world: the least loaded one
+            fraction = max(fraction, float(self.state.plate_peak_force.numpy().min()) / self.model.plate_stop_force)
         return min(1.0, fraction)
 
     # ------------------------------------------------------------------ stepping
@@ -343,6 +344,13 @@ class Simulation:
         distance = self.cfg.plate.stop_displacement
         return [self.rig.steps_to_travel(distance, self.dt, speed=float(v)) for v in self.world_plate_speed]
 
+    def release_stop(self):
+        """Clear the stop-force trigger of a run that stopped at it (``stopped``, the state's
+        ``stop_step`` and ``world_active``), so that it steps on (after ``plate.stop_force`` was raised)."""
+        self.stopped = False
+        self.state.stop_step.fill_(-1)
+        self.state.world_active.fill_(1)
+
     def _stops_on_travel(self) -> bool:
         """True when ``plate.stop_displacement`` ends the run (every world's plate) before ``simulation.duration``."""
         plate = self.cfg.plate
@@ -407,9 +415,7 @@ class Simulation:
                     f"the run stopped when the plate load reached plate.stop_force ({peak:.6g} N); "
                     "pass --set plate.stop_force=... above it to go on"
                 )
-            self.stopped = False
-            self.state.stop_step.fill_(-1)
-            self.state.world_active.fill_(1)
+            self.release_stop()
         if self.resumed and self.step_count >= total and stop_reason == "stop_displacement":
             raise ConfigError(
                 f"the plate already travelled plate.stop_displacement = {plate.stop_displacement:g} m "

@@ -105,6 +105,7 @@ def test_bench_resumes_a_run_that_stopped_at_its_stop_force(tmp_path, capsys):
     r = json.loads(out.read_text())
     assert r["start_step"] == summary["steps"] and r["steps"] == 10
     assert r["plate_force_start"] > 0 and r["tet_steps_per_second"] > 0
+    assert r["plate_force_end"] != r["plate_force_start"]  # the bed moved on (a frozen one keeps its loads)
 
 
 def test_bench_crushes_the_bed_to_the_strain_once_and_reuses_it(tmp_path, monkeypatch, capsys):
