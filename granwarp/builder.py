@@ -101,6 +101,10 @@ class ModelBuilder:
         #: worlds (:meth:`begin_world`): the index of the world being built, and per world its first
         #: grain, wall and measuring point, its plate and base walls and its Weibull seed
         self.world = 0
+        #: the bond strengths (tensile, shear) in Pa of the world being built (None: the material's;
+        #: an ensemble varying a material strength sets it per world, :meth:`begin_world`)
+        self.world_strengths = None
+        self._world_strength = []
         self._world_start = [(0, 0, 0)]
         self._world_plate = []
         self._world_base = []
@@ -112,15 +116,17 @@ class ModelBuilder:
         return self._grain_offset
 
     # ------------------------------------------------------------------ input
-    def begin_world(self, strength_seed=None):
+    def begin_world(self, strength_seed=None, strengths=None):
         """Start the next world of an ensemble: the grains, walls, plate and measuring points added
         from now on belong to it (those added before to the previous one; a builder that never calls
         this builds one world). Worlds share the material and the time step but never touch: no
         contact across worlds, each its own walls and plate, its own stop rule. Every world must have
         the same walls in the same order. ``strength_seed``: the seed of this world's Weibull bond
-        strengths (None: keep :attr:`strength_seed`). Returns the new world's index."""
+        strengths (None: keep :attr:`strength_seed`); ``strengths``: ``(tensile, shear)`` Pa of this
+        world's bonds (None: the material's). Returns the new world's index."""
         self._close_world()
         self.world += 1
+        self.world_strengths = None if strengths is None else (float(strengths[0]), float(strengths[1]))
         self._world_start.append((self._grain_offset, len(self.walls), len(self.measuring_points)))
         self.plate_wall, self.base_wall = -1, -1
         if strength_seed is not None:
@@ -134,6 +140,7 @@ class ModelBuilder:
         self._world_plate.append(self.plate_wall)
         self._world_base.append(self.base_wall)
         self._world_seed.append(int(self.strength_seed))
+        self._world_strength.append(self.world_strengths)
 
     def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None, diameter=None):
         """Add blocks: ``points`` (P,3) m, ``tets`` (T,4) vertex ids, ``tet_grain`` (T,) local grain ids
@@ -270,6 +277,13 @@ class ModelBuilder:
         tensile = np.full(len(i), big or sigma_t)
         shear = np.full(len(i), big or tau_c)
         worlds = self._world_layout(grain, face_tets)
+        if big is None:
+            for w, strengths in enumerate(self._world_strength):
+                if strengths is not None:
+                    if mat.beam_tensile_strength is not None or mat.beam_shear_strength is not None:
+                        raise ConfigError("a world's bond strengths replace the material's: leave material.beam_tensile_strength and beam_shear_strength unset")
+                    b0, b1 = worlds["beam_start"][w], worlds["beam_start"][w + 1]
+                    tensile[b0:b1], shear[b0:b1] = strengths
         factor = np.ones(len(i))
         if mat.weibull_modulus is not None and not mat.unbreakable:
             # each world draws its beams' factors from its own seed, in beam order (as a run of its own would)

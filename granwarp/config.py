@@ -160,7 +160,7 @@ class EnsembleConfig:
     vary: dict | None = setting(
         None, optional(vary_table), "",
         'one setting crossed with the seeds, e.g. { "plate.velocity" = [0.5, 0.25] }: a world per value and seed, '
-        "grouped by value in the outputs (only plate.velocity for now)",
+        "grouped by value in the outputs (plate.velocity, material.tensile_strength or material.shear_strength)",
     )
 
     def world_seeds(self, seed: int) -> list:
@@ -357,6 +357,10 @@ def _cross_check(cfg: Config):
             raise ConfigError("[ensemble] needs one of ensemble.count (worlds with seeds simulation.seed + k) or ensemble.seeds (a list)")
         if ens.vary and "plate.velocity" in ens.vary and cfg.plate is None:
             raise ConfigError("ensemble.vary varies plate.velocity: add a [plate]")
+        varied = [k for k in (ens.vary or {}) if k.startswith("material.")]
+        if varied and (cfg.material.calibrated or cfg.material.beam_tensile_strength is not None or cfg.material.beam_shear_strength is not None):
+            raise ConfigError(f"ensemble.vary varies {varied[0]}: the bonds then take the material's strengths; "
+                              "leave material.calibrated false and beam_tensile_strength, beam_shear_strength unset")
     wall_names = {w.name for w in cfg.walls if w.name} | ({"base"} if box is not None else set())
     seen = set()
     for k, mp in enumerate(cfg.measuring_points):

@@ -26,6 +26,7 @@ plate run, ``ensemble_load_displacement.png`` (every world and the band).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -88,6 +89,9 @@ class WorldRun:
         #: the world's varied values (``ensemble.vary``: ``section.key`` -> value; empty without)
         self.overrides = dict(overrides or {})
         self.model = world_model(sim.model, world)
+        varied = {k.split(".", 1)[1]: v for k, v in self.overrides.items() if k.startswith("material.")}
+        if varied:  # the world's own material, as a run of its own has it
+            self.model.material = dataclasses.replace(self.model.material, **varied)
         self.state = world_state(sim.model, sim.state, world)
         self.contacts = WorldContacts(sim.contacts, world) if sim.contacts is not None else None
         self.control = sim.control

@@ -232,8 +232,11 @@ def build_worlds(configs: list, device: str) -> Scene:
     builder.local_damping = sim.damping
     representatives = []
     for k, (world, grains) in enumerate(zip(configs, worlds)):
+        # a world's own bond strengths where its material's differ from the first world's (ensemble.vary)
+        strengths = (world.material.tensile_strength, world.material.shear_strength)
+        own = strengths if strengths != (cfg.material.tensile_strength, cfg.material.shear_strength) else None
         if k:
-            builder.begin_world(strength_seed=world.simulation.seed)
+            builder.begin_world(strength_seed=world.simulation.seed, strengths=own)
         else:
             builder.strength_seed = world.simulation.seed  # the Weibull bond strengths (material.weibull_modulus)
         # all grains of one diameter are instances of one template: their beam spectra are one

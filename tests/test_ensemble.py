@@ -229,3 +229,32 @@ def test_varied_plate_speed_gives_each_world_its_single_run(tmp_path):
     for name in ("ensemble_00.csv", "ensemble_01.csv", "ensemble_sieve_01.csv"):
         assert (tmp_path / "ens" / name).is_file(), name
     assert not (tmp_path / "ens" / "ensemble.csv").exists()
+
+
+def test_varied_bond_strength_gives_each_world_its_single_run(tmp_path):
+    """Check that ensemble.vary = material.tensile_strength [3e4, 6e4] gives each world the single run of
+    its strength bit for bit (history and summary material), the weaker bonds breaking more."""
+    vary = 'ensemble.vary={"material.tensile_strength" = [3.0e4, 6.0e4]}'
+    short = ["simulation.duration=3.0e-4"]
+    result = gw.Ensemble(_config(tmp_path, ["ensemble.seeds=[4]", vary] + short), out_dir=tmp_path / "ens").run()
+    broken = []
+    for k, strength in enumerate((3.0e4, 6.0e4)):
+        single = gw.Simulation(_config(tmp_path, ["simulation.seed=4", f"material.tensile_strength={strength}"] + short), out_dir=tmp_path / f"s{k}")
+        s = single.run().summary
+        a = gw.read_history(tmp_path / "ens" / f"world_{k:03d}" / "history.csv")
+        b = gw.read_history(tmp_path / f"s{k}" / "history.csv")
+        for column in b:
+            assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
+        assert result.world_summaries[k]["material"] == s["material"]
+        broken.append(s["broken_beams"])
+    assert broken[0] > broken[1]
+
+
+def test_varied_strength_refuses_calibrated_beams(tmp_path, capsys):
+    """Check that varying a material strength with calibrated beams is one line and exit code 2."""
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    bad = ['ensemble.vary={"material.tensile_strength" = [1e6, 2e6]}', "ensemble.count=2", "material.beam_tensile_strength=1e7"]
+    assert main(["run", str(path), "--out", str(tmp_path / "o")] + [a for o in bad for a in ("--set", o)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ensemble.vary" in err[0]
