@@ -105,6 +105,9 @@ class ModelBuilder:
         #: an ensemble varying a material strength sets it per world, :meth:`begin_world`)
         self.world_strengths = None
         self._world_strength = []
+        #: the bonds' fracture energy (J/m^2) of the world being built (None: the material's)
+        self.world_fracture_energy = None
+        self._world_fracture_energy = []
         self._world_start = [(0, 0, 0)]
         self._world_plate = []
         self._world_base = []
@@ -116,17 +119,19 @@ class ModelBuilder:
         return self._grain_offset
 
     # ------------------------------------------------------------------ input
-    def begin_world(self, strength_seed=None, strengths=None):
+    def begin_world(self, strength_seed=None, strengths=None, fracture_energy=None):
         """Start the next world of an ensemble: the grains, walls, plate and measuring points added
         from now on belong to it (those added before to the previous one; a builder that never calls
         this builds one world). Worlds share the material and the time step but never touch: no
         contact across worlds, each its own walls and plate, its own stop rule. Every world must have
         the same walls in the same order. ``strength_seed``: the seed of this world's Weibull bond
         strengths (None: keep :attr:`strength_seed`); ``strengths``: ``(tensile, shear)`` Pa of this
-        world's bonds (None: the material's). Returns the new world's index."""
+        world's bonds (None: the material's); ``fracture_energy`` J/m^2 of this world's bonds (None: the
+        material's). Returns the new world's index."""
         self._close_world()
         self.world += 1
         self.world_strengths = None if strengths is None else (float(strengths[0]), float(strengths[1]))
+        self.world_fracture_energy = None if fracture_energy is None else float(fracture_energy)
         self._world_start.append((self._grain_offset, len(self.walls), len(self.measuring_points)))
         self.plate_wall, self.base_wall = -1, -1
         if strength_seed is not None:
@@ -141,6 +146,7 @@ class ModelBuilder:
         self._world_base.append(self.base_wall)
         self._world_seed.append(int(self.strength_seed))
         self._world_strength.append(self.world_strengths)
+        self._world_fracture_energy.append(self.world_fracture_energy)
 
     def add_grains(self, points, tets, tet_grain, velocity=None, angular_velocity=None, diameter=None):
         """Add blocks: ``points`` (P,3) m, ``tets`` (T,4) vertex ids, ``tet_grain`` (T,) local grain ids
@@ -291,7 +297,13 @@ class ModelBuilder:
             for w, seed in enumerate(self._world_seed):
                 factor[starts[w] : starts[w + 1]] = weibull_strength_factors(int(starts[w + 1] - starts[w]), mat.weibull_modulus, seed)
             tensile, shear = tensile * factor, shear * factor
-        kappa_f, clamped = softening_limit(None if mat.unbreakable or not mat.fracture_energy else mat.fracture_energy, E, tensile, length)
+        # per world (each its own fracture energy under ensemble.vary; the same elementwise values otherwise)
+        kappa_f, clamped = np.ones(len(i)), 0
+        for w, own in enumerate(self._world_fracture_energy):
+            g_f = mat.fracture_energy if own is None else own
+            b0, b1 = worlds["beam_start"][w], worlds["beam_start"][w + 1]
+            kappa_f[b0:b1], c = softening_limit(None if mat.unbreakable or not g_f else g_f, E, tensile[b0:b1], length[b0:b1])
+            clamped += c
         if clamped:
             worst = float(np.max(tensile**2 * length / (2.0 * E)))
             warnings.warn(

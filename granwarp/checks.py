@@ -110,7 +110,7 @@ def seed_list(v, key):
 
 
 #: the keys ``ensemble.vary`` may vary across worlds
-VARIABLE_KEYS = ("plate.velocity", "material.tensile_strength", "material.shear_strength")
+VARIABLE_KEYS = ("plate.velocity", "material.tensile_strength", "material.shear_strength", "material.fracture_energy")
 
 
 def vary_table(v, key):

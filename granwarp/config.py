@@ -160,7 +160,7 @@ class EnsembleConfig:
     vary: dict | None = setting(
         None, optional(vary_table), "",
         'one setting crossed with the seeds, e.g. { "plate.velocity" = [0.5, 0.25] }: a world per value and seed, '
-        "grouped by value in the outputs (plate.velocity, material.tensile_strength or material.shear_strength)",
+        "grouped by value in the outputs (plate.velocity, material.tensile_strength, shear_strength or fracture_energy)",
     )
 
     def world_seeds(self, seed: int) -> list:
@@ -357,7 +357,7 @@ def _cross_check(cfg: Config):
             raise ConfigError("[ensemble] needs one of ensemble.count (worlds with seeds simulation.seed + k) or ensemble.seeds (a list)")
         if ens.vary and "plate.velocity" in ens.vary and cfg.plate is None:
             raise ConfigError("ensemble.vary varies plate.velocity: add a [plate]")
-        varied = [k for k in (ens.vary or {}) if k.startswith("material.")]
+        varied = [k for k in (ens.vary or {}) if k in ("material.tensile_strength", "material.shear_strength")]
         if varied and (cfg.material.calibrated or cfg.material.beam_tensile_strength is not None or cfg.material.beam_shear_strength is not None):
             raise ConfigError(f"ensemble.vary varies {varied[0]}: the bonds then take the material's strengths; "
                               "leave material.calibrated false and beam_tensile_strength, beam_shear_strength unset")

@@ -235,8 +235,9 @@ def build_worlds(configs: list, device: str) -> Scene:
         # a world's own bond strengths where its material's differ from the first world's (ensemble.vary)
         strengths = (world.material.tensile_strength, world.material.shear_strength)
         own = strengths if strengths != (cfg.material.tensile_strength, cfg.material.shear_strength) else None
+        g_f = world.material.fracture_energy if world.material.fracture_energy != cfg.material.fracture_energy else None
         if k:
-            builder.begin_world(strength_seed=world.simulation.seed, strengths=own)
+            builder.begin_world(strength_seed=world.simulation.seed, strengths=own, fracture_energy=g_f)
         else:
             builder.strength_seed = world.simulation.seed  # the Weibull bond strengths (material.weibull_modulus)
         # all grains of one diameter are instances of one template: their beam spectra are one

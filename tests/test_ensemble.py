@@ -250,6 +250,23 @@ def test_varied_bond_strength_gives_each_world_its_single_run(tmp_path):
     assert broken[0] > broken[1]
 
 
+def test_varied_fracture_energy_gives_each_world_its_single_run(tmp_path):
+    """Check that ensemble.vary = material.fracture_energy [1, 100] J/m^2 gives each world the single run
+    of its fracture energy bit for bit, and that the two differ (the bonds soften to other ends)."""
+    vary = 'ensemble.vary={"material.fracture_energy" = [1.0, 100.0]}'
+    short = ["simulation.duration=3.0e-4"]
+    gw.Ensemble(_config(tmp_path, ["ensemble.seeds=[4]", vary] + short), out_dir=tmp_path / "ens").run()
+    broken = []
+    for k, g_f in enumerate((1.0, 100.0)):
+        s = gw.Simulation(_config(tmp_path, ["simulation.seed=4", f"material.fracture_energy={g_f}"] + short), out_dir=tmp_path / f"s{k}").run().summary
+        a = gw.read_history(tmp_path / "ens" / f"world_{k:03d}" / "history.csv")
+        b = gw.read_history(tmp_path / f"s{k}" / "history.csv")
+        for column in b:
+            assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
+        broken.append((s["energy_broken"], s["kinetic_energy"]))
+    assert broken[0] != broken[1]
+
+
 def test_varied_strength_refuses_calibrated_beams(tmp_path, capsys):
     """Check that varying a material strength with calibrated beams is one line and exit code 2."""
     path = tmp_path / "crush.toml"
