@@ -47,6 +47,8 @@ _STATE_BEAM = ("beam_intact", "beam_damage", "beam_energy_damping")
 _STATE_WALL = ("wall_position", "wall_force", "wall_work")
 _STATE_SLOT = ("wall_tangential", "wall_normal_spring", "wall_contact_work")
 _STATE_WORLD = ("world_active", "energy_broken", "energy_friction", "plate_peak_force", "plate_work", "stop_step")
+#: every State array a world view takes (besides ``step_counter``, shared by all worlds)
+STATE_VIEWED = _STATE_BLOCK + _STATE_BEAM + _STATE_WALL + _STATE_SLOT + _STATE_WORLD + ("measure_force",)
 
 
 def _part(array, first: int, end: int):
@@ -55,6 +57,13 @@ def _part(array, first: int, end: int):
     if end > first:
         return array[first:end]
     return wp.zeros(0, dtype=array.dtype, device=array.device)
+
+
+def _take_parts(source, target, groups):
+    """Set on ``target`` the views ``source.name[first:end]`` for every ``(names, first, end)`` of ``groups``."""
+    for names, first, end in groups:
+        for name in names:
+            setattr(target, name, _part(getattr(source, name), first, end))
 
 
 def world_ranges(model: Model, w: int) -> dict:
@@ -82,15 +91,7 @@ def world_model(model: Model, w: int) -> Model:
     view = copy.copy(model)
     view.block_count, view.beam_count, view.grain_count = b1 - b0, e1 - e0, g1 - g0
     view.wall_count, view.measure_count, view.world_count = k1 - k0, m1 - m0, 1
-    for name in _BLOCK:
-        setattr(view, name, _part(getattr(model, name), b0, b1))
-    view.block_rest_vertices = _part(model.block_rest_vertices, 4 * b0, 4 * b1)
-    for name in _BEAM:
-        setattr(view, name, _part(getattr(model, name), e0, e1))
-    for name in _WALL:
-        setattr(view, name, _part(getattr(model, name), k0, k1))
-    for name in _MEASURE:
-        setattr(view, name, _part(getattr(model, name), m0, m1))
+    _take_parts(model, view, [(_BLOCK, b0, b1), (("block_rest_vertices",), 4 * b0, 4 * b1), (_BEAM, e0, e1), (_WALL, k0, k1), (_MEASURE, m0, m1)])
     h = model.host
     grain = h["block_grain"][b0:b1] - g0
     beams = np.asarray(h["beam_blocks"][e0:e1], dtype=np.int64) - b0
@@ -141,17 +142,8 @@ def world_state(model: Model, state: State, w: int) -> State:
     m0, m1 = r["measure"]
     walls = model.world_wall_count
     view = State.__new__(State)
-    for name in _STATE_BLOCK:
-        setattr(view, name, _part(getattr(state, name), b0, b1))
-    for name in _STATE_BEAM:
-        setattr(view, name, _part(getattr(state, name), e0, e1))
-    for name in _STATE_WALL:
-        setattr(view, name, _part(getattr(state, name), k0, k1))
-    for name in _STATE_SLOT:
-        setattr(view, name, _part(getattr(state, name), b0 * walls, b1 * walls))
-    for name in _STATE_WORLD:
-        setattr(view, name, _part(getattr(state, name), w, w + 1))
-    view.measure_force = _part(state.measure_force, m0, m1)
+    _take_parts(state, view, [(_STATE_BLOCK, b0, b1), (_STATE_BEAM, e0, e1), (_STATE_WALL, k0, k1),
+                              (_STATE_SLOT, b0 * walls, b1 * walls), (_STATE_WORLD, w, w + 1), (("measure_force",), m0, m1)])
     view.step_counter = state.step_counter
     return view
 

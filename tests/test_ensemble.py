@@ -102,6 +102,15 @@ def test_worlds_never_touch(device):
     np.testing.assert_allclose(u[:n], u[n:], rtol=0.0, atol=1e-6 * np.abs(u).max())
 
 
+def test_world_views_take_every_state_array():
+    """Check that a world's State view holds every array a State has (a new State array must get a
+    view, or the world's outputs would read the ensemble's)."""
+    from granwarp.worlds import STATE_VIEWED
+
+    assert set(STATE_VIEWED) | {"step_counter"} == set(State.array_names)
+    assert len(STATE_VIEWED) == len(set(STATE_VIEWED))
+
+
 def test_builder_refuses_worlds_with_different_walls():
     """Check that worlds with different walls are refused with one line naming the cause."""
     from granwarp.mesh import mesh_sphere
