@@ -38,6 +38,7 @@ def main():
         wp.config.log_level = wp.LOG_ERROR
     from granwarp.builder import Material, ModelBuilder
     from granwarp.contacts import Contacts
+    from granwarp.solver import Solver
 
     rows = []
     for g in args.grains:
@@ -50,6 +51,7 @@ def main():
         rng = np.random.default_rng(1)
         state.beam_intact.assign((rng.random(model.beam_count) > args.broken).astype(np.int32))
         contacts = Contacts(model)
+        solver = Solver(model)
         contacts.build(state)  # warm-up (compiles, grows the slots)
         wp.synchronize_device(model.device)
         t0 = time.perf_counter()
@@ -58,11 +60,12 @@ def main():
             total = contacts.build(state)
         wp.synchronize_device(model.device)
         build_ms = (time.perf_counter() - t0) / reps * 1e3
-        contacts.collide_and_apply(model, state, state, 1e-8)
+        solver.fragments.update(model, state, contacts.broad.block_fragment)
+        contacts.collide_and_apply(model, state, state, 1e-8, solver.fragments, solver.sums)
         wp.synchronize_device(model.device)
         t0 = time.perf_counter()
         for _ in range(args.steps):
-            contacts.collide_and_apply(model, state, state, 1e-8)
+            contacts.collide_and_apply(model, state, state, 1e-8, solver.fragments, solver.sums)
         wp.synchronize_device(model.device)
         step_ms = (time.perf_counter() - t0) / args.steps * 1e3
         active, _ = contacts.read_stats()

@@ -111,12 +111,13 @@ class Contacts:
         """Changes whenever the candidate arrays were reallocated (the capacity grew)."""
         return self.broad.grow_count
 
-    def collide_and_apply(self, model, state_in, state_out, dt: float, fragments):
-        """Contact loads of all candidate pairs into ``state_in``; spring work into :attr:`work`,
-        friction, dashpot and the work left by opened contacts into ``state_out``; ``fragments``: the
+    def collide_and_apply(self, model, state_in, state_out, dt: float, fragments, sums):
+        """Contact loads of all candidate pairs, the friction, dashpot and the work left by opened
+        contacts into ``sums`` (the step's :class:`granwarp.kernels.loads.LoadSums`, read out into the
+        State by the solver); spring work into :attr:`work`; ``fragments``: the
         :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
         launch_reset_stats(model, self, state_in)
-        launch_block_contact(model, self, state_in, state_out, dt, fragments)
+        launch_block_contact(model, self, state_in, state_out, dt, fragments, sums)
         self.broad.launch_motion(state_in)
 
     def held_energy(self, world: int | None = None) -> float:

@@ -6,6 +6,8 @@ between chunks of steps (history rows, the summary), never inside the step.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import warp as wp
 
@@ -146,10 +148,10 @@ def wall_overlap(model, state) -> float:
 
 def beam_measures(model, state):
     """Elastic energy of the intact beams (J) and (B,2) numpy (tensile, shear) stress per beam (Pa)."""
-    energy = wp.zeros(1, dtype=wp.float64, device=model.device)
+    energy = wp.zeros(model.beam_count, dtype=wp.float64, device=model.device)
     stress = wp.zeros(model.beam_count, dtype=wp.vec2, device=model.device)
     launch_beam_measure(model, state, energy, stress)
-    return float(energy.numpy()[0]), stress.numpy()
+    return math.fsum(energy.numpy()), stress.numpy()
 
 
 def block_damage(model, beam_intact) -> np.ndarray:

@@ -1,7 +1,9 @@
 """The explicit solver: one call of :meth:`Solver.step` advances a State by ``dt``.
 
 The step launches, in order: load reset, fragment rigid-body motion (for the contact dashpot), beams, block-wall contact, block-block contact (when a
-:class:`granwarp.Contacts` is given), integration, wall motion, plate monitor (load, peak, work, each world's stop). Each
+:class:`granwarp.Contacts` is given), load readout, integration, wall motion, plate monitor (load, peak, work, each world's stop).
+The stages add their loads and energies into fixed-point sums (:mod:`granwarp.kernels.loads`), which
+the readout writes into the State: a step gives the same bits whatever order the GPU's threads come in. Each
 stage leaves the worlds that have stopped as they are (``State.world_active``). It allocates nothing and reads
 nothing back to the host, so a sequence of steps can be captured as a CUDA graph.
 """
@@ -14,7 +16,7 @@ from .fpu import flush_subnormals
 from .kernels.beam import launch_beam_forces
 from .kernels.fragment_motion import FragmentMotion
 from .kernels.integrate import launch_integrate
-from .kernels.loads import launch_reset_loads
+from .kernels.loads import launch_read_loads, launch_reset_loads, make_load_sums
 from .kernels.plate import launch_plate_monitor
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
 
@@ -26,8 +28,10 @@ class Solver:
         self.model = model
         if wp.get_device(model.device).is_cpu:
             flush_subnormals()  # subnormal operands slow the CPU kernels ~10x (granwarp/fpu.py)
+        #: the step's fixed-point load and energy sums (:class:`granwarp.kernels.loads.LoadSums`)
+        self.sums = make_load_sums(model)
         #: rigid-body motion of every fragment, recomputed at the start of each step
-        self.fragments = FragmentMotion(model)
+        self.fragments = FragmentMotion(model, self.sums)
 
     def step(self, state_in, state_out, control, contacts, dt: float):
         """Advance ``state_in`` by ``dt`` seconds into ``state_out`` (may be the same object).
@@ -50,21 +54,23 @@ class Solver:
                 passed half the skin: :meth:`granwarp.Simulation.advance`.)
             dt: time step (s), at most ``model.dt_critical``.
 
-        Loads of this step are accumulated in ``state_in.block_force/torque``, ``wall_force`` and
-        ``measure_force``. Nothing is allocated or read back to the host.
+        Loads of this step are summed in :attr:`sums` and written into ``state_in.block_force/torque``,
+        ``wall_force`` and ``measure_force``. Nothing is allocated or read back to the host.
         """
         model = self.model
         if state_out is not state_in:
             for name in state_in.carried_names:
                 wp.copy(getattr(state_out, name), getattr(state_in, name))
-        launch_reset_loads(model, state_in)
+        sums = self.sums
+        launch_reset_loads(model, state_in, sums)
         # fragments: the broad phase's labels (relabelled at each rebuild), else the grains
         label = contacts.broad.block_fragment if contacts is not None else model.block_grain_root
         self.fragments.update(model, state_in, label)
-        launch_beam_forces(model, state_in, state_out, dt)
-        launch_wall_contact(model, state_in, state_out, control, dt, self.fragments)
+        launch_beam_forces(model, state_in, state_out, sums, dt)
+        launch_wall_contact(model, state_in, state_out, control, dt, self.fragments, sums)
         if contacts is not None:
-            contacts.collide_and_apply(model, state_in, state_out, dt, self.fragments)
+            contacts.collide_and_apply(model, state_in, state_out, dt, self.fragments, sums)
+        launch_read_loads(model, state_in, state_out, sums)
         launch_integrate(model, state_in, state_out, control, dt)
         launch_advance_walls(model, state_in, state_out, control, dt)
         launch_plate_monitor(model, state_in, state_out, control, dt)

@@ -32,7 +32,7 @@ of a holding bond are no contact pair, so nothing else would). On a monotonic st
 falls linearly from ``sigma_t`` to zero at ``kappa_f`` times the elastic limit strain. A brittle beam
 (``kappa_f <= 1``) takes the code path without damage: bit for bit the brittle law.
 
-Energy booking (float64 J): a broken beam's elastic energy goes to ``energy_broken`` (one atomic at
+Energy booking (float64 J): a broken beam's elastic energy goes to ``energy_broken`` (its world's fixed-point sum, :mod:`granwarp.kernels.loads`, at
 the step it breaks: rare); so does a softening beam's dissipation ``U_d (D_new - D_old)`` at each
 step its damage grows (``U_d``: the undamaged elastic energy ``0.5 d^T K d`` of the part the damage
 acts on, all of it but the axial share while shortened), and at its break what it still holds;
@@ -41,6 +41,8 @@ damaged stiffness) to the beam's own bin of ``beam_energy_damping`` (the thread 
 """
 
 import warp as wp
+
+from .loads import LoadSums, add_block_load, add_world_energy
 
 wp.set_module_options({"enable_backward": False})
 
@@ -246,9 +248,7 @@ def beam_forces_kernel(
     # outputs
     beam_intact_out: wp.array(dtype=wp.int32),
     beam_damage_out: wp.array(dtype=float),
-    block_force: wp.array(dtype=wp.vec3),
-    block_torque: wp.array(dtype=wp.vec3),
-    energy_broken: wp.array(dtype=wp.float64),
+    sums: LoadSums,
     beam_energy_damping: wp.array(dtype=wp.float64),
 ):
     b = wp.tid()
@@ -298,7 +298,7 @@ def beam_forces_kernel(
         if stress[0] > beam_tensile_strength[b] or stress[1] > shear_strength:
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
-            wp.atomic_add(energy_broken, world, wp.float64(beam_elastic_energy(elastic, dfm)))
+            add_world_energy(sums, world, wp.float64(0.0), wp.float64(beam_elastic_energy(elastic, dfm)))
             return
     else:
         # softening: the damage follows the history maximum of the failure ratio
@@ -308,12 +308,12 @@ def beam_forces_kernel(
             beam_intact_out[b] = 0
             beam_damage_out[b] = 1.0
             held = beam_elastic_energy(damaged_loads(elastic, dfm.d[0], damage), dfm)
-            wp.atomic_add(energy_broken, world, wp.float64(held))
+            add_world_energy(sums, world, wp.float64(0.0), wp.float64(held))
             return
         if ratio > 1.0:
             grown = softening_damage(ratio, limit)
             if grown > damage:
-                wp.atomic_add(energy_broken, world, wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
+                add_world_energy(sums, world, wp.float64(0.0), wp.float64((grown - damage) * damageable_energy(elastic, dfm)))
                 damage = grown
                 beam_damage_out[b] = damage
     beam_intact_out[b] = 1
@@ -337,10 +337,8 @@ def beam_forces_kernel(
     m_i_w = m_i_w - 0.5 * residual
     m_j_w = m_j_w - 0.5 * residual
 
-    wp.atomic_add(block_force, i, -f_j)
-    wp.atomic_add(block_force, j, f_j)
-    wp.atomic_add(block_torque, i, m_i_w)
-    wp.atomic_add(block_torque, j, m_j_w)
+    add_block_load(sums, world, i, -f_j, m_i_w)
+    add_block_load(sums, world, j, f_j, m_j_w)
 
 
 @wp.kernel
@@ -361,13 +359,13 @@ def beam_measure_kernel(
     energy: wp.array(dtype=wp.float64),
     beam_stress_out: wp.array(dtype=wp.vec2),
 ):
-    """Sum the elastic energy ``0.5 d^T K d`` (J) of the intact beams into ``energy[0]`` and write each
-    beam's (tensile, shear) stress (Pa; zero once broken; :func:`bond_stress`, the moments counting
+    """Write each beam's elastic energy ``0.5 d^T K d`` (J; zero once broken) into ``energy`` and its (tensile, shear) stress (Pa; zero once broken; :func:`bond_stress`, the moments counting
     ``bond_moment_factor`` times, as in the strength criterion). A damaged beam counts with its damaged
     loads (:func:`damaged_loads`): ``(1 - D) U_d`` plus the axial share it keeps while shortened, and
     the stress of the loads it carries."""
     b = wp.tid()
     if beam_intact[b] == 0:
+        energy[b] = wp.float64(0.0)
         beam_stress_out[b] = wp.vec2(0.0)
         return
     ij = beam_blocks[b]
@@ -390,14 +388,15 @@ def beam_measure_kernel(
     damage = beam_damage[b]
     if damage > 0.0:
         loads = damaged_loads(loads, dfm.d[0], damage)
-    wp.atomic_add(energy, 0, wp.float64(beam_elastic_energy(loads, dfm)))
+    energy[b] = wp.float64(beam_elastic_energy(loads, dfm))
     beam_stress_out[b] = bond_stress(loads, beam_area[b], beam_rest_length[b], bond_moment_factor)
 
 
-def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
-    """Accumulate beam loads into ``state_in.block_force/torque``, write ``state_out.beam_intact`` and
-    ``state_out.beam_damage`` and book the broken and softening beams' energy and the dashpots' work
-    of a step of ``dt`` (s; 0 books no dashpot work: a load evaluation only) into ``state_out``."""
+def launch_beam_forces(model, state_in, state_out, sums, dt: float = 0.0):
+    """Add the beam loads to the block sums of ``sums`` (a :class:`granwarp.kernels.loads.LoadSums`)
+    and the broken and softening beams' energy to its world sums, write ``state_out.beam_intact`` and
+    ``state_out.beam_damage`` and book the dashpots' work of a step of ``dt`` (s; 0 books no dashpot
+    work: a load evaluation only) into ``state_out.beam_energy_damping``."""
     if model.beam_count == 0:
         return
     wp.launch(
@@ -431,9 +430,7 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
         outputs=[
             state_out.beam_intact,
             state_out.beam_damage,
-            state_in.block_force,
-            state_in.block_torque,
-            state_out.energy_broken,
+            sums,
             state_out.beam_energy_damping,
         ],
         device=model.device,
@@ -441,8 +438,8 @@ def launch_beam_forces(model, state_in, state_out, dt: float = 0.0):
 
 
 def launch_beam_measure(model, state, energy, stress):
-    """Add the elastic energy (J) of the intact beams of ``state`` to ``energy[0]`` (float64 array;
-    a damaged beam's as it holds it) and write the (tensile, shear) stress of each beam into
+    """Write the elastic energy (J) of each beam of ``state`` into ``energy`` ((B,) float64; zero for a
+    broken beam, a damaged beam's as it holds it; the host sums it, in a fixed order) and write the (tensile, shear) stress of each beam into
     ``stress`` ((B,) vec2, Pa; of the loads a damaged beam carries)."""
     if model.beam_count == 0:
         return

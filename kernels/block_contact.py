@@ -35,7 +35,7 @@ Energy (float64 J, see :mod:`granwarp.kernels.contact_force`): the spring work a
 slot (``work``, carried over rebuilds like the history: the energy that contact holds); when the pair
 opens, what is left there (the law is not conservative) moves to the bin of the pair's second block
 ``j`` in ``block_energy_contact_loss``, and the dashpot work of each step goes to ``j``'s bin of
-``block_energy_dashpot`` (an atomic on a per-block address, which few threads share, instead of one
+``block_energy_dashpot`` (each through the step's fixed-point sums, :mod:`granwarp.kernels.loads`, instead of one
 global address that every contact of a GPU step would queue on).
 """
 
@@ -50,6 +50,7 @@ from .contact_force import (
     overlap_spring,
     rigid_velocity,
 )
+from .loads import LoadSums, add_block_energy, add_block_load, add_world_energy, to_fixed
 from .narrow_phase import tet_tet_common_plane
 from .overlap import depth_wrench, overlap_wrench, tet_tet_overlap
 from .wall_contact import block_vertices
@@ -112,24 +113,26 @@ def contact_filter_kernel(
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
     normal_spring: wp.array(dtype=wp.vec2),
-    frag_contact_energy: wp.array(dtype=float),
+    frag_contact_energy: wp.array(dtype=wp.int64),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
     work: wp.array(dtype=wp.float64),
-    block_energy_contact_loss: wp.array(dtype=wp.float64),
+    sums: LoadSums,
 ):
     """Pass 1: cheap separation tests (bounding spheres, then the 8 face planes) on every candidate
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
     the expensive pass dense, so no GPU warp waits on one thread's 44-axis search. Also sums the
     stored spring energy of each fragment's contacts with other fragments into
-    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller). ``contact_law``:
+    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller; counts of
+    its world's ``sums.units[w].energy``). ``contact_law``:
     ``Model.contact_law`` (what an opened slot's ``work`` holds)."""
     s = wp.tid()
     if s >= candidate_start[block_count]:
         return
     i = candidate_owner[s]
     j = candidate_block[s]
-    if world_active[block_world[i]] == 0:  # a stopped world's contacts stay as they are
+    world = block_world[i]
+    if world_active[world] == 0:  # a stopped world's contacts stay as they are
         return
     x_i = block_rest_position[i] + block_displacement[i]
     x_j = block_rest_position[j] + block_displacement[j]
@@ -149,7 +152,7 @@ def contact_filter_kernel(
         offset[s] = 0.0
         normal_spring[s] = wp.vec2(0.0)
         if work[s] != wp.float64(0.0):
-            wp.atomic_add(block_energy_contact_loss, j, work[s])
+            add_block_energy(sums, world, j, wp.float64(0.0), work[s])
             work[s] = wp.float64(0.0)
         return
     energy = normal_spring[s][0]
@@ -157,8 +160,9 @@ def contact_filter_kernel(
         f_i = block_fragment[i]
         f_j = block_fragment[j]
         if f_i != f_j:
-            wp.atomic_add(frag_contact_energy, f_i, energy)
-            wp.atomic_add(frag_contact_energy, f_j, energy)
+            e = to_fixed(wp.float64(energy), sums.units[world].energy_scale, sums.overflow)
+            wp.atomic_add(frag_contact_energy, f_i, e)
+            wp.atomic_add(frag_contact_energy, f_j, e)
     slot = wp.atomic_add(active_count, 0, 1)
     active_slot[slot] = s
 
@@ -199,18 +203,14 @@ def make_block_contact_kernel(law: int):
         frag_velocity: wp.array(dtype=wp.vec3),
         frag_angular_velocity: wp.array(dtype=wp.vec3),
         frag_inv_inertia: wp.array(dtype=wp.mat33),
-        frag_contact_energy: wp.array(dtype=float),
+        frag_contact_energy: wp.array(dtype=wp.int64),
         # outputs
         history_out: wp.array(dtype=wp.vec3),
         offset: wp.array(dtype=float),
         normal_spring: wp.array(dtype=wp.vec2),
-        block_force: wp.array(dtype=wp.vec3),
-        block_torque: wp.array(dtype=wp.vec3),
         stats: wp.array(dtype=float),
-        energy_friction: wp.array(dtype=wp.float64),
         work: wp.array(dtype=wp.float64),
-        block_energy_dashpot: wp.array(dtype=wp.float64),
-        block_energy_contact_loss: wp.array(dtype=wp.float64),
+        sums: LoadSums,
     ):
         """Pass 2: common plane (or overlap volume) and contact law of each slot that passed
         :func:`contact_filter_kernel`."""
@@ -239,7 +239,7 @@ def make_block_contact_kernel(law: int):
                 history_out[s] = wp.vec3(0.0)
                 normal_spring[s] = wp.vec2(0.0)
                 if work[s] != wp.float64(0.0):
-                    wp.atomic_add(block_energy_contact_loss, j, work[s])
+                    add_block_energy(sums, world, j, wp.float64(0.0), work[s])
                     work[s] = wp.float64(0.0)
                 return
             arm_i = cp.point - x_i
@@ -268,7 +268,7 @@ def make_block_contact_kernel(law: int):
                     f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
                 )
                 # the pair's stored energy: the smaller of the two fragments' sums over their contacts
-                energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
+                energy = wp.max(energy, float(wp.float64(wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j])) * sums.units[world].energy) + stored_step)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
             else:
                 # the two faces of a crack inside one fragment: the blocks are the bodies
@@ -289,16 +289,14 @@ def make_block_contact_kernel(law: int):
             )
             history_out[s] = load.tangential
             normal_spring[s] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), depth)
-            wp.atomic_add(block_force, j, load.force)
-            wp.atomic_add(block_force, i, -load.force)
-            wp.atomic_add(block_torque, j, wp.cross(arm_j, load.force))
-            wp.atomic_add(block_torque, i, -wp.cross(arm_i, load.force))
+            add_block_load(sums, world, j, load.force, wp.cross(arm_j, load.force))
+            add_block_load(sums, world, i, -load.force, -wp.cross(arm_i, load.force))
             wp.atomic_add(stats, 2 * world, 1.0)
             wp.atomic_max(stats, 2 * world + 1, depth)
             if load.friction_work > 0.0:
-                wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
+                add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
             work[s] = work[s] + wp.float64(load.spring_work)
-            wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
+            add_block_energy(sums, world, j, wp.float64(load.dashpot_work), wp.float64(0.0))
         else:
             # overlap volume V of the two tets (A = i, B = j: normal from i to j), its vector area |dV/dx|
             # and exact torque; the spring is the potential W = kn V d / 2 (see overlap_spring)
@@ -316,7 +314,7 @@ def make_block_contact_kernel(law: int):
                 normal_spring[s] = wp.vec2(0.0)
                 left = work[s] - wp.float64(stored[0])
                 if left != wp.float64(0.0):
-                    wp.atomic_add(block_energy_contact_loss, j, left)
+                    add_block_energy(sums, world, j, wp.float64(0.0), left)
                 work[s] = wp.float64(0.0)
                 return
             a_ref = wp.min(block_face_area[i], block_face_area[j])
@@ -361,7 +359,7 @@ def make_block_contact_kernel(law: int):
                 inv_m = inverse_point_mass(f_i, point, normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
                     f_j, point, normal, frag_mass, frag_center, frag_inv_inertia
                 )
-                energy = wp.max(energy, wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j]) + stored_step)
+                energy = wp.max(energy, float(wp.float64(wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j])) * sums.units[world].energy) + stored_step)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
             else:
                 v_damp = wp.dot(v_rel, normal)
@@ -384,16 +382,14 @@ def make_block_contact_kernel(law: int):
             rest = (load.normal_force - spring) * normal + load.tangential_force
             history_out[s] = load.tangential
             normal_spring[s] = wp.vec2(potential, depth)
-            wp.atomic_add(block_force, j, elastic + rest)
-            wp.atomic_add(block_force, i, -(elastic + rest))
-            wp.atomic_add(block_torque, j, tau_j + push_tau_j + wp.cross(arm_j, rest))
-            wp.atomic_add(block_torque, i, tau_i + push_tau_i - wp.cross(arm_i, rest))
+            add_block_load(sums, world, j, elastic + rest, tau_j + push_tau_j + wp.cross(arm_j, rest))
+            add_block_load(sums, world, i, -(elastic + rest), tau_i + push_tau_i - wp.cross(arm_i, rest))
             wp.atomic_add(stats, 2 * world, 1.0)
             wp.atomic_max(stats, 2 * world + 1, law_w[3])
             if load.friction_work > 0.0:
-                wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
+                add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
             work[s] = work[s] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
-            wp.atomic_add(block_energy_dashpot, j, wp.float64(load.dashpot_work))
+            add_block_energy(sums, world, j, wp.float64(load.dashpot_work), wp.float64(0.0))
 
     if law == COMMON_PLANE:
         return wp.kernel(block_contact_kernel, name="block_contact_kernel")
@@ -462,13 +458,13 @@ def remap_history_kernel(
     new_spring[s] = u
 
 
-def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
-    """Contact loads of every candidate pair of ``contacts`` (a :class:`granwarp.Contacts`) into
-    ``state_in.block_force/torque``: the filter pass over the capacity (slots past
+def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, sums):
+    """Contact loads of every candidate pair of ``contacts`` (a :class:`granwarp.Contacts`) into the
+    block sums of ``sums`` (a :class:`granwarp.kernels.loads.LoadSums`): the filter pass over the capacity (slots past
     ``candidate_start[N]`` exit at once), then the common-plane pass over the slots that may touch
     (``contacts.active_slot`` / ``active_count`` are its preallocated scratch). The slots' tangential
     ``history``, ``offset``, ``work`` and ``normal_spring`` are updated in place, ``stats`` takes the
-    step's active count and deepest overlap; ``state_out`` takes the step's friction, dashpot and
+    step's active count and deepest overlap; ``sums`` takes the step's friction, dashpot and
     contact-loss energy. ``fragments``: the :class:`granwarp.kernels.fragment_motion.FragmentMotion`
     of ``state_in``. No host value that changes between builds is baked in, so the launches are
     capturable until the capacity grows."""
@@ -497,7 +493,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
             state_in.block_orientation,
             fragments.label,
         ],
-        outputs=[history, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, state_out.block_energy_contact_loss],
+        outputs=[history, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, sums],
         device=model.device,
     )
     wp.launch(
@@ -535,13 +531,9 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments):
             history,
             offset,
             normal_spring,
-            state_in.block_force,
-            state_in.block_torque,
             contacts.stats,
-            state_out.energy_friction,
             work,
-            state_out.block_energy_dashpot,
-            state_out.block_energy_contact_loss,
+            sums,
         ],
         device=model.device,
     )

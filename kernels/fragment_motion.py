@@ -11,8 +11,9 @@ candidate list; without block contact the grains, ``Model.block_grain_root``). P
   about the centre);
 - ``wall_energy`` (J, F x W): the elastic energy stored in the normal springs of the fragment's
   contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_normal_spring[.][0]`` over its blocks;
-- ``contact_energy`` (J, F): the same over its contacts with other fragments (summed by the block
-  contact stage's filter pass, :mod:`granwarp.kernels.block_contact`).
+- ``contact_energy`` (F,) int64, counts of the energy unit of :mod:`granwarp.kernels.loads`: the same
+  over its contacts with other fragments (summed by the block contact stage's filter pass,
+  :mod:`granwarp.kernels.block_contact`, and read by its second pass).
 
 The contact dashpot acts on the fragments' rigid-body velocity at the contact point, not on the
 touching block's own velocity (see :mod:`granwarp.kernels.contact_force`): sized on the fragment's
@@ -21,16 +22,19 @@ the number of blocks of the grain and passes the explicit limit 2 for fine meshe
 step, while the fragment's velocity moves by only ``c dt / M`` per step.
 
 Moments are taken about the fragment's root block (offsets of a few block sizes, exact in float32)
-and shifted to the centre of mass; two launches, one atomic pass over the blocks (19 scalar adds
-each) and one pass over the roots. The sums accumulate in the output arrays themselves (mass in
-``mass``, first moment in ``center``, momentum in ``velocity``, angular momentum in
-``angular_velocity``, inertia about the root in ``inv_inertia``), and the roots' pass turns each
-root's sums into its outputs in place: the update clears the five arrays first (memsets), and no
-second set of accumulators is held (76 B per block less). No allocation, no host read: capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its
-arguments in Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
+and shifted to the centre of mass; two launches, one atomic pass over the blocks (16 int64 adds
+each) and one pass over the roots. The sums are fixed point (:mod:`granwarp.kernels.loads`: the
+same bits whatever the order of the blocks; units from the model's total mass, twice its largest
+grain and a speed bound of 10^4 m/s): mass, first moment, momentum, angular momentum and the six
+entries of the inertia about the root (128 B per block), and the roots' pass turns each root's
+sums into its outputs. The update clears the sums first (memsets). No allocation, no host read:
+capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its arguments in
+Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 """
 
 import warp as wp
+
+from .loads import FixedUnits, from_fixed3, to_fixed, to_fixed3, vec3l, vec6l
 
 wp.set_module_options({"enable_backward": False})
 
@@ -44,6 +48,19 @@ def inverse_spd(a: wp.mat33):
     return wp.inverse(a * s) * s
 
 
+@wp.func
+def sym_fixed(a: wp.mat33, scale: wp.float64, overflow: wp.array(dtype=wp.int32)) -> vec6l:
+    """The six independent entries (xx, yy, zz, xy, xz, yz) of the symmetric ``a`` in counts."""
+    return vec6l(
+        to_fixed(wp.float64(a[0, 0]), scale, overflow),
+        to_fixed(wp.float64(a[1, 1]), scale, overflow),
+        to_fixed(wp.float64(a[2, 2]), scale, overflow),
+        to_fixed(wp.float64(0.5 * (a[0, 1] + a[1, 0])), scale, overflow),
+        to_fixed(wp.float64(0.5 * (a[0, 2] + a[2, 0])), scale, overflow),
+        to_fixed(wp.float64(0.5 * (a[1, 2] + a[2, 1])), scale, overflow),
+    )
+
+
 @wp.kernel
 def fragment_accumulate_kernel(
     # model
@@ -51,7 +68,9 @@ def fragment_accumulate_kernel(
     block_inv_mass: wp.array(dtype=float),
     block_inv_inertia: wp.array(dtype=wp.mat33),
     block_fragment: wp.array(dtype=wp.int32),
+    block_world: wp.array(dtype=wp.int32),
     wall_count: int,
+    world_units: wp.array(dtype=FixedUnits),
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -59,18 +78,20 @@ def fragment_accumulate_kernel(
     block_angular_momentum: wp.array(dtype=wp.vec3),
     block_wall_mask: wp.array(dtype=wp.int32),
     wall_normal_spring: wp.array(dtype=wp.vec2),
-    # outputs (all zero on entry): the sums, in the arrays that the roots' pass turns into the motion
-    mass_sum: wp.array(dtype=float),
-    moment: wp.array(dtype=wp.vec3),
-    momentum: wp.array(dtype=wp.vec3),
-    angular_momentum: wp.array(dtype=wp.vec3),
-    inertia: wp.array(dtype=wp.mat33),
-    frag_wall_energy: wp.array(dtype=float),
+    # outputs (all zero on entry): the fixed-point sums
+    mass_sum: wp.array(dtype=wp.int64),
+    moment_sum: wp.array(dtype=vec3l),
+    momentum_sum: wp.array(dtype=vec3l),
+    angular_momentum_sum: wp.array(dtype=vec3l),
+    inertia_sum: wp.array(dtype=vec6l),
+    wall_energy_sum: wp.array(dtype=wp.int64),
+    overflow: wp.array(dtype=wp.int32),
 ):
     """Sum each block's mass, first moment, momentum, angular momentum and inertia about its
     fragment's root block into the root's slot, and the elastic energy of its wall contacts."""
     i = wp.tid()
     f = block_fragment[i]
+    units = world_units[block_world[i]]
     # offset from the root, from the small displacements first (float32 digits)
     r = (block_rest_position[i] - block_rest_position[f]) + (block_displacement[i] - block_displacement[f])
     m = 1.0 / block_inv_mass[i]
@@ -78,12 +99,12 @@ def fragment_accumulate_kernel(
     q = block_orientation[i]
     R = wp.quat_to_matrix(q)
     inertia_world = R * inverse_spd(block_inv_inertia[i]) * wp.transpose(R)  # the model keeps only the inverse
-    wp.atomic_add(mass_sum, f, m)
-    wp.atomic_add(moment, f, m * r)
-    wp.atomic_add(momentum, f, m * v)
-    wp.atomic_add(angular_momentum, f, m * wp.cross(r, v) + block_angular_momentum[i])
+    wp.atomic_add(mass_sum, f, to_fixed(wp.float64(m), units.mass_scale, overflow))
+    wp.atomic_add(moment_sum, f, to_fixed3(m * r, units.moment_scale, overflow))
+    wp.atomic_add(momentum_sum, f, to_fixed3(m * v, units.momentum_scale, overflow))
+    wp.atomic_add(angular_momentum_sum, f, to_fixed3(m * wp.cross(r, v) + block_angular_momentum[i], units.angular_momentum_scale, overflow))
     eye = wp.identity(n=3, dtype=float)
-    wp.atomic_add(inertia, f, inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)))
+    wp.atomic_add(inertia_sum, f, sym_fixed(inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)), units.inertia_scale, overflow))
 
     mask = block_wall_mask[i]
     if mask != 0:
@@ -91,54 +112,90 @@ def fragment_accumulate_kernel(
             if (mask >> k) & 1 != 0:
                 energy = wall_normal_spring[i * wall_count + k][0]
                 if energy > 0.0:
-                    wp.atomic_add(frag_wall_energy, f * wall_count + k, energy)
+                    wp.atomic_add(wall_energy_sum, f * wall_count + k, to_fixed(wp.float64(energy), units.energy_scale, overflow))
+
+
+@wp.func
+def from_fixed(x: wp.int64, unit: wp.float64) -> float:
+    """A sum back in float32 (``unit``: the value of one count)."""
+    return float(wp.float64(x) * unit)
 
 
 @wp.kernel
 def fragment_finalize_kernel(
     block_rest_position: wp.array(dtype=wp.vec3),
     block_fragment: wp.array(dtype=wp.int32),
+    block_world: wp.array(dtype=wp.int32),
+    wall_count: int,
+    world_units: wp.array(dtype=FixedUnits),
     block_displacement: wp.array(dtype=wp.vec3),
-    # sums in, motion out (in place, root slots only)
+    # sums in
+    mass_sum: wp.array(dtype=wp.int64),
+    moment_sum: wp.array(dtype=vec3l),
+    momentum_sum: wp.array(dtype=vec3l),
+    angular_momentum_sum: wp.array(dtype=vec3l),
+    inertia_sum: wp.array(dtype=vec6l),
+    wall_energy_sum: wp.array(dtype=wp.int64),
+    # motion out (root slots only)
     mass: wp.array(dtype=float),
     center: wp.array(dtype=wp.vec3),
     velocity: wp.array(dtype=wp.vec3),
     angular_velocity: wp.array(dtype=wp.vec3),
     inv_inertia: wp.array(dtype=wp.mat33),
+    wall_energy: wp.array(dtype=float),
 ):
-    """Centre, velocity, angular velocity and world inverse inertia of each fragment (root threads),
-    from the sums that :func:`fragment_accumulate_kernel` left in the same slots: mass, first moment
-    about the root (in ``center``), momentum (in ``velocity``), angular momentum about the root (in
-    ``angular_velocity``) and inertia about the root (in ``inv_inertia``)."""
+    """Mass, centre, velocity, angular velocity, world inverse inertia and wall-contact energies of
+    each fragment (root threads), from the sums of :func:`fragment_accumulate_kernel`: mass, first
+    moment about the root, momentum, angular momentum and inertia about the root."""
     f = wp.tid()
     if block_fragment[f] != f:
         return
-    M = mass[f]
-    d = center[f] / M
-    P = velocity[f]
+    units = world_units[block_world[f]]
+    M = from_fixed(mass_sum[f], units.mass)
+    d = from_fixed3(moment_sum[f], units.moment) / M
+    P = from_fixed3(momentum_sum[f], units.momentum)
+    s = inertia_sum[f]
+    c = units.inertia
+    xy = from_fixed(s[3], c)
+    xz = from_fixed(s[4], c)
+    yz = from_fixed(s[5], c)
+    inertia_root = wp.mat33(from_fixed(s[0], c), xy, xz, xy, from_fixed(s[1], c), yz, xz, yz, from_fixed(s[2], c))
     eye = wp.identity(n=3, dtype=float)
-    inertia_center = inv_inertia[f] - M * (wp.dot(d, d) * eye - wp.outer(d, d))
-    L_center = angular_velocity[f] - wp.cross(d, P)
+    inertia_center = inertia_root - M * (wp.dot(d, d) * eye - wp.outer(d, d))
+    L_center = from_fixed3(angular_momentum_sum[f], units.angular_momentum) - wp.cross(d, P)
     inv = inverse_spd(inertia_center)
+    mass[f] = M
     center[f] = (block_rest_position[f] + block_displacement[f]) + d
     velocity[f] = P / M
     angular_velocity[f] = inv * L_center
     inv_inertia[f] = inv
+    for k in range(wall_count):
+        wall_energy[f * wall_count + k] = from_fixed(wall_energy_sum[f * wall_count + k], units.energy)
 
 
 class FragmentMotion:
-    """Preallocated per-fragment arrays (size N, indexed by the fragment label) and their update."""
+    """Preallocated per-fragment arrays (size N, indexed by the fragment label) and their update;
+    ``sums``: the solver's :class:`granwarp.kernels.loads.LoadSums` (its units and overflow flag)."""
 
-    def __init__(self, model):
+    def __init__(self, model, sums):
         n = max(model.block_count, 1)
         dev = model.device
+        self.sums = sums
         self.mass = wp.zeros(n, dtype=float, device=dev)
         self.center = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.inv_inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
         self.wall_energy = wp.zeros(max(n * model.world_wall_count, 1), dtype=float, device=dev)
-        self.contact_energy = wp.zeros(n, dtype=float, device=dev)
+        #: counts of the energy unit of the block's world (``sums.units``), summed by the block contact's filter pass
+        self.contact_energy = wp.zeros(n, dtype=wp.int64, device=dev)
+        # the fixed-point sums of the accumulate pass
+        self.mass_sum = wp.zeros(n, dtype=wp.int64, device=dev)
+        self.moment_sum = wp.zeros(n, dtype=vec3l, device=dev)
+        self.momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
+        self.angular_momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
+        self.inertia_sum = wp.zeros(n, dtype=vec6l, device=dev)
+        self.wall_energy_sum = wp.zeros(max(n * model.world_wall_count, 1), dtype=wp.int64, device=dev)
         #: labels of the last update (the broad phase's array, or the model's grain roots)
         self.label = model.block_grain_root
         # recorded launches for one (state, label) pair: State never reallocates its arrays
@@ -151,7 +208,7 @@ class FragmentMotion:
         if model.block_count == 0:
             return
         # the sums accumulate in the outputs (see the module docstring)
-        for a in (self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy, self.contact_energy):
+        for a in (self.mass_sum, self.moment_sum, self.momentum_sum, self.angular_momentum_sum, self.inertia_sum, self.wall_energy_sum, self.contact_energy):
             a.zero_()
         # the recorded launches hold this state's and labels' arrays (kept alive by the reference)
         if self._key is None or self._key[0] is not state or self._key[1] is not label:
@@ -169,7 +226,9 @@ class FragmentMotion:
                 model.block_inv_mass,
                 model.block_inv_inertia,
                 label,
+                model.block_world,
                 model.world_wall_count,
+                self.sums.units,
                 state.block_displacement,
                 state.block_orientation,
                 state.block_velocity,
@@ -177,20 +236,19 @@ class FragmentMotion:
                 state.block_wall_mask,
                 state.wall_normal_spring,
             ],
-            outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy],
+            outputs=[*self._sums(), self.sums.overflow],
             device=model.device,
             record_cmd=True,
         )
         finalize = wp.launch(
             fragment_finalize_kernel,
             dim=model.block_count,
-            inputs=[
-                model.block_rest_position,
-                label,
-                state.block_displacement,
-            ],
-            outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia],
+            inputs=[model.block_rest_position, label, model.block_world, model.world_wall_count, self.sums.units, state.block_displacement, *self._sums()],
+            outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy],
             device=model.device,
             record_cmd=True,
         )
         return accumulate, finalize
+
+    def _sums(self):
+        return self.mass_sum, self.moment_sum, self.momentum_sum, self.angular_momentum_sum, self.inertia_sum, self.wall_energy_sum

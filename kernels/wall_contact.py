@@ -30,10 +30,11 @@ large bed, then move their pair slots each step.
 
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
-measuring circle.
+measuring circle. Every load and energy goes into the step's fixed-point sums
+(:mod:`granwarp.kernels.loads`: the same bits whatever the order of the threads).
 
-Energy (float64 J, see :mod:`granwarp.kernels.contact_force`): the dashpot work of the step goes to
-the block's own bin of ``block_energy_dashpot`` (the thread owns the block: no atomic); the spring
+Energy (J, see :mod:`granwarp.kernels.contact_force`): the dashpot work of the step goes to
+the block's own bin of ``block_energy_dashpot``; the spring
 work accumulates per (block, wall) pair in ``wall_contact_work`` (the energy that contact holds) and,
 when the pair opens, what is left there (the contact law is not conservative) moves to the block's
 bin of ``block_energy_contact_loss``. The law works on the velocity relative to the wall, so the
@@ -52,6 +53,7 @@ from .contact_force import (
     overlap_spring,
     rigid_velocity,
 )
+from .loads import LoadSums, add_block_energy, add_block_load, add_measure_force, add_wall_force, add_world_energy
 from .narrow_phase import tet_halfspace_contact
 from .overlap import depth_wrench, overlap_wrench, tet_halfspace_overlap
 
@@ -173,13 +175,7 @@ def make_wall_contact_kernel(law: int):
         wall_tangential_out: wp.array(dtype=wp.vec3),
         wall_contact_work_out: wp.array(dtype=wp.float64),
         wall_normal_spring_out: wp.array(dtype=wp.vec2),
-        block_force: wp.array(dtype=wp.vec3),
-        block_torque: wp.array(dtype=wp.vec3),
-        wall_force: wp.array(dtype=wp.vec3),
-        measure_force: wp.array(dtype=float),
-        energy_friction: wp.array(dtype=wp.float64),
-        block_energy_dashpot: wp.array(dtype=wp.float64),
-        block_energy_contact_loss: wp.array(dtype=wp.float64),
+        sums: LoadSums,
     ):
         i = wp.tid()
         world = block_world[i]
@@ -246,11 +242,10 @@ def make_wall_contact_kernel(law: int):
                 )
                 wall_tangential_out[slot] = load.tangential
                 wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
-                wp.atomic_add(block_force, i, load.force)
-                wp.atomic_add(block_torque, i, wp.cross(arm, load.force))
-                wp.atomic_add(wall_force, kw, -load.force)
+                add_block_load(sums, world, i, load.force, wp.cross(arm, load.force))
+                add_wall_force(sums, world, kw, -load.force)
                 if load.friction_work > 0.0:
-                    wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
+                    add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
                 dashpot += load.dashpot_work
                 wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
                 for m in range(measure_count):
@@ -258,7 +253,7 @@ def make_wall_contact_kernel(law: int):
                         offset = cp.point - measure_center[m]
                         offset = offset - wp.dot(offset, n) * n
                         if wp.length(offset) <= measure_radius[m]:
-                            wp.atomic_add(measure_force, m, wp.dot(load.force, n))
+                            add_measure_force(sums, world, m, wp.dot(load.force, n))
             else:
                 q = block_orientation[i]
                 v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
@@ -309,11 +304,10 @@ def make_wall_contact_kernel(law: int):
                 tau = tau + push_tau
                 wall_tangential_out[slot] = load.tangential
                 wall_normal_spring_out[slot] = wp.vec2(potential, depth)
-                wp.atomic_add(block_force, i, force)
-                wp.atomic_add(block_torque, i, tau + wp.cross(arm, rest))
-                wp.atomic_add(wall_force, kw, -force)
+                add_block_load(sums, world, i, force, tau + wp.cross(arm, rest))
+                add_wall_force(sums, world, kw, -force)
                 if load.friction_work > 0.0:
-                    wp.atomic_add(energy_friction, world, wp.float64(load.friction_work))
+                    add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
                 dashpot += load.dashpot_work
                 wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
                 for m in range(measure_count):
@@ -321,13 +315,11 @@ def make_wall_contact_kernel(law: int):
                         offset = ov.point - measure_center[m]
                         offset = offset - wp.dot(offset, n) * n
                         if wp.length(offset) <= measure_radius[m]:
-                            wp.atomic_add(measure_force, m, wp.dot(force, n))
+                            add_measure_force(sums, world, m, wp.dot(force, n))
         if mask != mask_in or in_place == 0:
             wall_mask_out[i] = mask
-        if dashpot != 0.0:
-            block_energy_dashpot[i] = block_energy_dashpot[i] + wp.float64(dashpot)
-        if left != wp.float64(0.0):
-            block_energy_contact_loss[i] = block_energy_contact_loss[i] + left
+        if dashpot != 0.0 or left != wp.float64(0.0):
+            add_block_energy(sums, world, i, wp.float64(dashpot), left)
 
     if law == COMMON_PLANE:
         return wp.kernel(wall_contact_kernel, name="wall_contact_kernel")
@@ -339,9 +331,11 @@ WALL_CONTACT_KERNELS = (make_wall_contact_kernel(COMMON_PLANE), make_wall_contac
 wall_contact_kernel = WALL_CONTACT_KERNELS[COMMON_PLANE]
 
 
-def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
-    """Block-wall contact loads into ``state_in``; new tangential history into ``state_out``;
-    ``fragments``: the :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
+def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums):
+    """Block-wall contact loads, wall and measuring-point forces and the contacts' friction, dashpot
+    and contact-loss energy into ``sums`` (a :class:`granwarp.kernels.loads.LoadSums`); new
+    tangential history into ``state_out``; ``fragments``: the
+    :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
     if model.block_count == 0 or model.wall_count == 0:
         return
     wp.launch(
@@ -390,13 +384,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments):
             state_out.wall_tangential,
             state_out.wall_contact_work,
             state_out.wall_normal_spring,
-            state_in.block_force,
-            state_in.block_torque,
-            state_in.wall_force,
-            state_in.measure_force,
-            state_out.energy_friction,
-            state_out.block_energy_dashpot,
-            state_out.block_energy_contact_loss,
+            sums,
         ],
         device=model.device,
     )

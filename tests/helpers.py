@@ -5,30 +5,29 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from granwarp.kernels.beam import launch_beam_forces
+from granwarp.kernels.loads import launch_read_loads, launch_reset_loads, make_load_sums
+
 wp.config.quiet = True
 if hasattr(wp, "LOG_ERROR"):
     wp.config.log_level = wp.LOG_ERROR
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
-#: on CUDA float32 atomics add the loads of a block in a varying order, so two runs of one model
-#: differ by round-off that the steps then carry on: after the 300 steps of a 20 m/s impact that
-#: breaks beams, 2.6e-13 m on displacements of 3e-4 m (9e-10 of the field) on an H200. Runs compared
-#: on CUDA agree to this fraction of each float field's largest entry; on the CPU, bit for bit
-CUDA_ROUND_OFF = 1.0e-6
-
-
 def assert_states_match(a, b, names, device):
-    """Assert that the arrays ``names`` of States ``a`` and ``b`` are equal: bit for bit on the CPU
-    (and for integer fields), within :data:`CUDA_ROUND_OFF` of each float field's largest entry on CUDA."""
+    """Assert that the arrays ``names`` of States ``a`` and ``b`` are equal bit for bit, on every
+    device (the step's sums are fixed point: the order of the GPU's threads does not change them)."""
     for name in names:
-        x, y = getattr(a, name).numpy(), getattr(b, name).numpy()
-        if device == "cpu" or x.dtype.kind != "f":
-            np.testing.assert_array_equal(x, y, err_msg=name)
-        else:
-            x, y = x.astype(np.float64), y.astype(np.float64)
-            scale = float(np.abs(y).max())
-            assert np.abs(x - y).max() <= CUDA_ROUND_OFF * scale, f"{name}: {np.abs(x - y).max():.3g} of {scale:.3g}"
+        np.testing.assert_array_equal(getattr(a, name).numpy(), getattr(b, name).numpy(), err_msg=f"{name} on {device}")
+
+
+def beam_loads(model, state, dt=0.0):
+    """Run the beam stage alone on ``state`` (in place): its loads into ``state.block_force/torque``,
+    its broken beams and their energy into ``state``, as a step's stages and readout would."""
+    sums = make_load_sums(model)
+    launch_reset_loads(model, state, sums)
+    launch_beam_forces(model, state, state, sums, dt)
+    launch_read_loads(model, state, state, sums)
 
 #: the reduced crush (validation/reduced_crush.toml): two coarse 4 cm grains side by side in a box, a
 #: plate at 0.05 m/s stopping at 1 kN, unbreakable beams (tests of the rig override what they need)

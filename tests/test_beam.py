@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-from helpers import DEVICES, bipyramid, quat_axis_angle
+from helpers import DEVICES, beam_loads, bipyramid, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder, beam_local_stiffness
 from granwarp.diagnostics import beam_measures
-from granwarp.kernels.beam import launch_beam_forces
 
 
 def _pair(device, **material):
@@ -24,7 +23,7 @@ def _loads(model, u, q):
     state = model.state()
     state.block_displacement.assign(np.asarray(u, np.float32))
     state.block_orientation.assign(np.asarray(q, np.float32))
-    launch_beam_forces(model, state, state)
+    beam_loads(model, state)
     return state.block_force.numpy().astype(float), state.block_torque.numpy().astype(float), state
 
 
@@ -157,7 +156,7 @@ def test_beam_breaks_past_strength_and_stays_broken(device):
     np.testing.assert_array_equal(f, 0.0)
     state.block_displacement.zero_()
     state.block_force.zero_()
-    launch_beam_forces(model, state, state)
+    beam_loads(model, state)
     assert state.beam_intact.numpy()[0] == 0
     np.testing.assert_array_equal(state.block_force.numpy(), 0.0)
     assert state.energy_broken.numpy()[0] > 0.0

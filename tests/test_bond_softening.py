@@ -12,13 +12,15 @@ import textwrap
 import numpy as np
 import pytest
 import warp as wp
-from helpers import CRUSH, DEVICES, assert_states_match, bipyramid
+from helpers import CRUSH, DEVICES, assert_states_match, beam_loads, bipyramid
 
 import granwarp as gw
 from granwarp import checkpoint as ck
+from granwarp import diagnostics
 from granwarp.builder import Material, ModelBuilder, softening_limit, weibull_strength_factors
 from granwarp.errors import ConfigError
 from granwarp.kernels import beam as kb
+from granwarp.kernels.loads import LoadSums, add_block_load, add_world_energy
 from granwarp.mesh import mesh_sphere
 from granwarp.solver import Solver
 from granwarp.version import __version__
@@ -40,10 +42,7 @@ def _pair(device, height=0.004, **material):
 
 def _beam_energy(model, state):
     """Elastic energy (J) the beams of ``state`` hold, as the diagnostics read it."""
-    energy = wp.zeros(1, dtype=wp.float64, device=model.device)
-    stress = wp.zeros(model.beam_count, dtype=wp.vec2, device=model.device)
-    kb.launch_beam_measure(model, state, energy, stress)
-    return float(energy.numpy()[0])
+    return diagnostics.beam_measures(model, state)[0]
 
 
 def _pull(model, j, sign, openings, state=None):
@@ -58,7 +57,7 @@ def _pull(model, j, sign, openings, state=None):
         state.block_displacement.assign(u)
         state.block_force.zero_()
         state.block_torque.zero_()
-        kb.launch_beam_forces(model, state, state)
+        beam_loads(model, state)
         force.append(-sign * float(state.block_force.numpy()[j, 2]))
         broken.append(float(state.energy_broken.numpy()[0]))
         elastic.append(_beam_energy(model, state))
@@ -181,12 +180,11 @@ def brittle_beam_forces_kernel(
     beam_intact_in: wp.array(dtype=wp.int32),
     dt: float,
     beam_intact_out: wp.array(dtype=wp.int32),
-    block_force: wp.array(dtype=wp.vec3),
-    block_torque: wp.array(dtype=wp.vec3),
-    energy_broken: wp.array(dtype=wp.float64),
+    sums: LoadSums,
     beam_energy_damping: wp.array(dtype=wp.float64),
 ):
-    """The beam kernel of granwarp before softening existed, verbatim (the reference of the brittle path)."""
+    """The beam kernel of granwarp before softening existed, verbatim but for its sums, which are the
+    step's fixed-point ones (the reference of the brittle path)."""
     b = wp.tid()
     if beam_intact_in[b] == 0:
         beam_intact_out[b] = 0
@@ -218,7 +216,7 @@ def brittle_beam_forces_kernel(
     stress = kb.bond_stress(elastic, beam_area[b], L, 1.0)  # the full moments, as before the factor
     if stress[0] > beam_tensile_strength[b] or stress[1] > beam_shear_strength[b]:
         beam_intact_out[b] = 0
-        wp.atomic_add(energy_broken, 0, wp.float64(kb.beam_elastic_energy(elastic, dfm)))
+        add_world_energy(sums, 0, wp.float64(0.0), wp.float64(kb.beam_elastic_energy(elastic, dfm)))
         return
     beam_intact_out[b] = 1
     beta = beam_damping[b]
@@ -233,13 +231,11 @@ def brittle_beam_forces_kernel(
     residual = m_i_w + m_j_w + wp.cross(chord, f_j)
     m_i_w = m_i_w - 0.5 * residual
     m_j_w = m_j_w - 0.5 * residual
-    wp.atomic_add(block_force, i, -f_j)
-    wp.atomic_add(block_force, j, f_j)
-    wp.atomic_add(block_torque, i, m_i_w)
-    wp.atomic_add(block_torque, j, m_j_w)
+    add_block_load(sums, 0, i, -f_j, m_i_w)
+    add_block_load(sums, 0, j, f_j, m_j_w)
 
 
-def _brittle_launch(model, state_in, state_out, dt=0.0):
+def _brittle_launch(model, state_in, state_out, sums, dt=0.0):
     m = model
     wp.launch(
         brittle_beam_forces_kernel,
@@ -250,7 +246,7 @@ def _brittle_launch(model, state_in, state_out, dt=0.0):
             m.beam_tensile_strength, m.beam_shear_strength, state_in.block_displacement, state_in.block_orientation,
             state_in.block_velocity, state_in.block_angular_velocity, state_in.beam_intact, float(dt),
         ],
-        outputs=[state_out.beam_intact, state_in.block_force, state_in.block_torque, state_out.energy_broken, state_out.beam_energy_damping],
+        outputs=[state_out.beam_intact, sums, state_out.beam_energy_damping],
         device=m.device,
     )
 
@@ -287,7 +283,7 @@ def _impact(device, material, steps=300, ping_pong=False):
 def test_zero_fracture_energy_is_the_brittle_law_bit_for_bit(device, monkeypatch):
     """Check that with fracture_energy 0 (and with one so small that every beam snaps back to
     brittle) an impact that breaks beams gives every state array bit-identical to the beam kernel as
-    it was before softening (on CUDA to its run-to-run round-off, tests/helpers.py)."""
+    it was before softening."""
     model, state = _impact(device, BRITTLE)
     broken = model.beam_count - int(state.beam_intact.numpy().sum())
     assert 0 < broken < model.beam_count
@@ -317,8 +313,7 @@ def test_softening_impact_damages_before_it_breaks(device):
 @pytest.mark.parametrize("device", DEVICES)
 def test_softening_steps_into_another_state_as_in_place(device):
     """Check that stepping from one State into another (the damage carried over) ends where stepping
-    in place does, bit for bit (the load accumulators aside: they stay in the step's input State; on
-    CUDA to its run-to-run round-off, tests/helpers.py)."""
+    in place does, bit for bit (the load accumulators aside: they stay in the step's input State)."""
     _, here = _impact(device, Material(**IMPACT, fracture_energy=G_F))
     _, there = _impact(device, Material(**IMPACT, fracture_energy=G_F), ping_pong=True)
     assert np.count_nonzero(here.beam_damage.numpy()) > 0

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import DEVICES
+from helpers import DEVICES, beam_loads
 
 from granwarp.builder import Material, ModelBuilder
 from granwarp.calibration.cache import PACKAGED_CALIBRATIONS, lookup, strength_params
@@ -17,7 +17,6 @@ from granwarp.calibration.stiffness import (
     mesh_box,
 )
 from granwarp.errors import ConfigError, GranwarpError
-from granwarp.kernels.beam import launch_beam_forces
 from granwarp.mesh import mesh_sphere, quat_to_matrix
 
 # A cube of 6 mesh sizes: the smallest with enough interior blocks (about 60) for the strain fit.
@@ -53,7 +52,7 @@ def test_operator_is_the_linearized_beam_kernel(device):
     state = model.state()
     state.block_displacement.assign(u.astype(np.float32))
     state.block_orientation.assign(q.astype(np.float32))
-    launch_beam_forces(model, state, state)
+    beam_loads(model, state)
     f = np.concatenate([state.block_force.numpy(), state.block_torque.numpy()], axis=1).astype(float)
     # the kernel's rotation is the float32 quaternion: use exactly that rotation vector
     R = quat_to_matrix(state.block_orientation.numpy().astype(float))

@@ -36,7 +36,7 @@ def _config(tmp_path, overrides):
     return gw.load_config(path, overrides=FAST_CRUSH + list(overrides))
 
 
-@pytest.mark.parametrize("device", ["cpu"])  # bit-identity holds where atomics add in a fixed order
+@pytest.mark.parametrize("device", DEVICES)
 def test_worlds_match_single_runs_bit_for_bit(tmp_path, device):
     """Check that each world of a 3-world crush ensemble equals the single run of its seed to the bit: history, summary, fragments and the final state."""
     ensemble = gw.Ensemble(_config(tmp_path, ["ensemble.count=3", "simulation.seed=4"]), out_dir=tmp_path / "ens", device=device)
@@ -175,22 +175,42 @@ def test_simulation_run_refuses_an_ensemble(tmp_path):
         sim.run()
 
 
-def test_resumed_ensemble_matches_the_uninterrupted_one(tmp_path):
+@pytest.mark.parametrize("device", DEVICES)
+def test_two_runs_give_the_same_history_and_checkpoint(tmp_path, device):
+    """Check that one ensemble config run twice writes the same histories to the byte and a checkpoint
+    with every array the same to the bit (on CUDA too: the step's sums are fixed point, so the order in
+    which the threads add does not show)."""
+    over = ["ensemble.count=2", "simulation.seed=4"]
+    for name in ("a", "b"):
+        gw.Ensemble(_config(tmp_path, over), out_dir=tmp_path / name, device=device).run()
+    for k in range(2):
+        world = f"world_{k:03d}"
+        assert (tmp_path / "a" / world / "history.csv").read_bytes() == (tmp_path / "b" / world / "history.csv").read_bytes(), world
+    with np.load(tmp_path / "a" / "checkpoint.npz") as a, np.load(tmp_path / "b" / "checkpoint.npz") as b:
+        assert a.files == b.files
+        for key in a.files:
+            if key != "extra":  # its wall-clock figures
+                assert a[key].tobytes() == b[key].tobytes(), key
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_resumed_ensemble_matches_the_uninterrupted_one(tmp_path, device):
     """Check that an ensemble run to 0.2 ms and resumed to its end gives every world the history and
     final state of the uninterrupted run, bit for bit (two worlds stop before the break (steps 688 and 847), one after (1148))."""
     over = ["ensemble.count=3", "simulation.seed=4"]
-    whole = gw.Ensemble(_config(tmp_path, over), out_dir=tmp_path / "whole")
+    whole = gw.Ensemble(_config(tmp_path, over), out_dir=tmp_path / "whole", device=device)
     whole.run()
     path = tmp_path / "crush.toml"
-    args = ["run", str(path), "--out", str(tmp_path / "split"), "--quiet"] + [a for o in FAST_CRUSH + over for a in ("--set", o)]
+    args = ["run", str(path), "--out", str(tmp_path / "split"), "--quiet", "--device", device]
+    args += [a for o in FAST_CRUSH + over for a in ("--set", o)]
     assert main(args + ["--set", "simulation.duration=2.0e-4"]) == 0
-    assert main(["run", "--resume", str(tmp_path / "split"), "--quiet", "--set", "simulation.duration=0.006"]) == 0
+    assert main(["run", "--resume", str(tmp_path / "split"), "--quiet", "--device", device, "--set", "simulation.duration=0.006"]) == 0
     for k in range(3):
         a = gw.read_history(tmp_path / "whole" / f"world_{k:03d}" / "history.csv")
         b = gw.read_history(tmp_path / "split" / f"world_{k:03d}" / "history.csv")
         for column in a:
             assert np.array_equal(a[column], b[column], equal_nan=True), f"world {k}: {column}"
-    resumed = gw.resume_ensemble(tmp_path / "split")
+    resumed = gw.resume_ensemble(tmp_path / "split", overrides=[f'simulation.device="{device}"'])
     for name in State.array_names:
         x, y = getattr(whole.sim.state, name).numpy(), getattr(resumed.sim.state, name).numpy()
         if name != "step_counter":

@@ -7,6 +7,7 @@ from helpers import DEVICES, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder
 from granwarp.kernels.fragment_motion import FragmentMotion
+from granwarp.kernels.loads import make_load_sums
 from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix
 
 
@@ -67,7 +68,7 @@ def test_fragment_motion_matches_the_rigid_body_sums(device, size, scaling):
     for p in range(4):
         label[part == p] = np.flatnonzero(part == p).min()
     label_wp = wp.array(label, dtype=wp.int32, device=device)
-    fm = FragmentMotion(model)
+    fm = FragmentMotion(model, make_load_sums(model))
     expect = oracle(model, state, label)
     assert len(expect) == 4
     for _ in range(2):
