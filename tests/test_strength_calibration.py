@@ -36,26 +36,15 @@ def test_crushing_is_quasi_static_and_stops_after_the_peak(device):
 @pytest.mark.parametrize("device", DEVICES)
 def test_split_rule_runs_past_the_first_drop_until_the_grain_splits(device):
     """Check that with ``split_fraction`` the crushing goes on past a load drop until the largest
-    fragment holds less than that share of the grain, with a peak at least the first drop's.
-
-    On CUDA atomics add in a varying order (tests/helpers.py), so the two runs are the same only up
-    to round-off, which breakage then amplifies and which may end the split run a chunk before the
-    first one drops: there the samples of the elastic loading (below a fifth of the peak, before the
-    first break) match within 1e-4 of the peak, and the split run's peak is at least 0.98 of the first's."""
+    fragment holds less than that share of the grain, with a peak at least the first drop's: the same
+    run up to the first drop, sample for sample (on every device: the step's sums are fixed point)."""
     first = crush_sphere(CONCRETE, 0.04, 0.015, seed=0, plate_speed=0.5, device=device)
     split = crush_sphere(CONCRETE, 0.04, 0.015, seed=0, plate_speed=0.5, device=device, split_fraction=0.75)
     assert first.stopped == "drop" and split.stopped == "split"
     n = len(first.force)
-    if device == "cpu":
-        # the same run up to the first drop: the same samples there
-        assert split.steps >= first.steps and split.broken_fraction >= first.broken_fraction
-        np.testing.assert_array_equal(split.force[:n], first.force)
-        assert split.peak_force >= first.peak_force
-    else:
-        k = int(np.argmax(first.force > 0.2 * first.peak_force))
-        assert k > 10
-        assert np.abs(split.force[:k] - first.force[:k]).max() <= 1e-4 * first.peak_force
-        assert split.peak_force >= 0.98 * first.peak_force
+    assert split.steps >= first.steps and split.broken_fraction >= first.broken_fraction
+    np.testing.assert_array_equal(split.force[:n], first.force)
+    assert split.peak_force >= first.peak_force
 
 
 def test_split_fraction_outside_0_1_is_refused():
@@ -110,7 +99,7 @@ def test_jobs_below_one_is_refused(tmp_path):
         cal.calibrate_strength(dict(CONCRETE), 0.04, 0.02, jobs=0, cache_dir=tmp_path)
 
 
-@pytest.mark.parametrize("device", ["cpu"])  # bit-identity holds where atomics add in a fixed order
+@pytest.mark.parametrize("device", DEVICES)
 def test_spheres_crushed_as_worlds_match_one_by_one(device):
     """Check that three orientations crushed as the worlds of one model (crush_spheres) give each the
     crush of its own (crush_sphere) bit for bit at the same step: load curve, energies, steps, stop."""

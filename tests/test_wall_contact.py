@@ -52,21 +52,17 @@ def check_mask(model, state):
 
 FIELDS = ("block_displacement", "block_orientation", "block_velocity", "block_angular_velocity",
           "block_angular_momentum", "wall_position", "wall_tangential", "wall_normal_spring")
-#: the contact histories of FIELDS (see test_in_place_step_matches_two_state_step_to_round_off)
-HISTORIES = ("wall_tangential", "wall_normal_spring")
 ENERGIES = ("block_energy_contact_loss", "block_energy_dashpot", "wall_contact_work", "block_energy_damping",
             "beam_energy_damping", "energy_friction", "wall_work")
 EPS32 = float(np.finfo(np.float32).eps)  # 2^-23: one ulp of 1.0
 
 
-@pytest.mark.parametrize("device", ["cpu"])
+@pytest.mark.parametrize("device", DEVICES)
 def test_in_place_steps_match_two_state_steps(device):
     """Check that 6000 steps of one state in place (far pairs skipped) give bit for bit the motion,
     wall loads and energies of 6000 steps back and forth between two states (every slot written),
     through contacts that close and open on three walls, and that the mask marks exactly the touching
-    pairs. (CPU only: there both paths add the same float32 terms in the same order. On CUDA the loads
-    are summed by atomics in a varying order, so two runs of either path part by round-off that
-    thousands of contact steps grow; the next test compares single steps there.)"""
+    pairs (on CUDA too: the step's sums are fixed point, whatever order the threads add in)."""
     model = corner_model(device)
     dt = 0.5 * model.dt_critical
     solver = Solver(model)
@@ -94,39 +90,16 @@ def test_in_place_steps_match_two_state_steps(device):
     assert one.block_energy_contact_loss.numpy().sum() != 0.0
 
 
-def ulp_distance(a, b, scale):
-    """Largest ``|a - b|`` over ``ulp(max(|a|, |b|, scale))`` (float32 ulps, float64 arithmetic): the
-    difference in ulps of each entry, or of ``scale`` (m, m/s, ...: the field's largest entry) for
-    entries far below it, where the ulp of the entry itself says nothing of the sum it came from."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    size = np.maximum(np.maximum(np.abs(a), np.abs(b)), max(scale, float(np.finfo(np.float32).tiny)))
-    ulp = np.exp2(np.floor(np.log2(size)) - 23.0)  # float32 spacing at size (np.spacing flushes to 0 here)
-    d = np.abs(a - b) / ulp
-    return float(np.max(d)) if np.all(np.isfinite(d)) else float("inf")
-
-
 @pytest.mark.parametrize("device", DEVICES)
-def test_in_place_step_matches_two_state_step_to_round_off(device):
+def test_in_place_step_matches_two_state_step(device):
     """Along the 6000 steps of the corner throw, every 20 steps take one step from the same state both
-    in place and into a second state: check that the two results agree within 8 float32 ulps of each
-    kinematic field's largest entry and 64 of the contacts' histories (exactly on the CPU, where the
-    order of every sum is fixed), and that the contact masks are equal.
-
-    On CUDA the loads on a block (up to 4 beams and the vertex contacts of 3 walls) and the fragment
-    sums are added by atomics in a varying order. One step from equal inputs then differs by the
-    rounding of the result (1 ulp) plus that of the reordered sums, a few ulps of the step's increment,
-    which is far below the field itself; 8 ulps bounds both with room (3 measured on an H200). A
-    contact's tangential spring at the Coulomb cap and its normal spring's books are recomputed each
-    step from the normal force ``kn A d - c v_d``, whose dashpot velocity is a fragment's atomic sum and
-    which cancels against the spring: the reordering shows there amplified (34 ulps measured), so 64.
-    Over thousands of contact steps such differences grow chaotically, so the long comparison above is
-    a CPU test."""
+    in place and into a second state: check that the two results are the same to the bit (kinematics
+    and the contacts' histories) and that the contact masks are equal."""
     model = corner_model(device)
     dt = 0.5 * model.dt_critical
     solver = Solver(model)
     control = model.control()
     one, copy, out = start(model), model.state(), model.state()
-    worst = dict.fromkeys(FIELDS, 0.0)
     touched = np.zeros(model.wall_count, dtype=bool)
     for n in range(6000):
         if n % 20 == 0:
@@ -134,17 +107,12 @@ def test_in_place_step_matches_two_state_step_to_round_off(device):
             solver.step(copy, out, control, None, dt)
             solver.step(one, one, control, None, dt)
             for name in FIELDS:
-                a, b = getattr(one, name).numpy(), getattr(out, name).numpy()
-                if device == "cpu":
-                    np.testing.assert_array_equal(a, b, err_msg=name)
-                worst[name] = max(worst[name], ulp_distance(a, b, float(np.abs(b).max())))
+                np.testing.assert_array_equal(getattr(one, name).numpy(), getattr(out, name).numpy(), err_msg=name)
             np.testing.assert_array_equal(one.block_wall_mask.numpy(), out.block_wall_mask.numpy())
             touched |= check_mask(model, one).any(axis=0)
         else:
             solver.step(one, one, control, None, dt)
     assert touched[:3].all() and not touched[3], "the compared steps include contacts on three walls"
-    assert max(worst[name] for name in FIELDS if name not in HISTORIES) <= 8.0, worst
-    assert max(worst[name] for name in HISTORIES) <= 64.0, worst
 
 
 def test_more_walls_than_the_mask_holds_is_refused():
