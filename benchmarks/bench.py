@@ -77,6 +77,7 @@ KERNEL_STAGE = {
     "advance_walls_kernel": "plate_walls",
     "reset_loads_kernel": "load_reset",
     "reset_stats_kernel": "load_reset",
+    "read_loads_kernel": "load_reset",
 }
 
 #: (key in stage_ms, label in the table); "narrow_phase" is the sum of its two parts
@@ -92,7 +93,7 @@ STAGES = [
     ("fragment_motion", "fragment motion (contact dashpot)"),
     ("integration", "integration"),
     ("plate_walls", "plate monitor + wall motion"),
-    ("load_reset", "load and contact-statistics reset"),
+    ("load_reset", "load sums: reset and readout; contact-statistics reset"),
     ("bookkeeping", "bookkeeping (saves, host reads, memsets)"),
 ]
 
