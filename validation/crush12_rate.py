@@ -63,7 +63,7 @@ ENSEMBLE_5MM = {
     "v = 0.125 m/s": [f"history_h5_v0.125_S100_seed{s}.csv" for s in (1, 2)],
 }
 #: the same run twice (same code, config and seed, 0.25 m/s, H100): a repeat stopped at 12.7 and
-#: 13.9 mm, and the ensemble's run. They part because the GPU's float32 atomic sums add in a varying order.
+#: 13.9 mm, and the ensemble's run. They part because the GPU's float32 atomic sums added in a varying order (before the fixed-point sums).
 REPEATS_5MM = {f"seed {s}": (f"history_h5_v0.25_S100_seed{s}_repeat.csv", f"history_h5_v0.25_S100_seed{s}.csv") for s in (1, 2)}
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)
 BAND = 0.1  # the band mean at a fraction f is the mean plate force over (f - BAND, f + BAND) x final
