@@ -16,6 +16,7 @@ default_messages()  # first: Warp's banner and module-load lines off (granwarp.w
 
 # ruff: noqa: E402
 from .builder import Material, ModelBuilder
+from .cluster import run_cluster
 from .config import load_config
 from .contact import common_plane, plane_contact
 from .contacts import Contacts
@@ -37,6 +38,7 @@ __all__ = [
     "Contacts",
     "Control",
     "Ensemble",
+    "run_cluster",
     "EnsembleResult",
     "GranwarpError",
     "Material",

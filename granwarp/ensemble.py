@@ -290,15 +290,7 @@ class Ensemble:
                 write_json(run.out_dir / "summary.json", summary)
             summaries.append(summary)
         groups = self.groups()
-        if len(groups) == 1:
-            summary = ensemble_summary(summaries, self.seeds, sim)
-        else:
-            summary = ensemble_summary([], self.seeds, sim)
-            summary["vary"] = dict(self.cfg.ensemble.vary)
-            summary["groups"] = [
-                dict(ensemble_summary([summaries[k] for k in members], [self.seeds[k] for k in members], sim), vary=value, worlds=members)
-                for value, members in groups
-            ]
+        summary = grouped_summary(summaries, self.seeds, run_figures(sim), groups, self.cfg.ensemble.vary or {})
         if self.out_dir is not None:
             write_json(self.out_dir / "ensemble_summary.json", summary)
             for g, (_, members) in enumerate(groups):
@@ -315,17 +307,52 @@ class Ensemble:
 
     def _write_group(self, members: list, suffix: str):
         """The ensemble tables and picture of the worlds ``members``, their names ending in ``suffix``."""
-        out = self.out_dir
         worlds = [self.worlds[k] for k in members]
-        histories = [read_history(run.out_dir / "history.csv") for run in worlds]
-        write_ensemble_csv(out / f"ensemble{suffix}.csv", histories)
-        for name in ("sieve", "sieve_by_height"):
-            tables = [run.out_dir / f"{name}.csv" for run in worlds]
-            if all(t.is_file() for t in tables):
-                write_ensemble_csv(out / f"ensemble_{name}{suffix}.csv", [read_history(t) for t in tables], axis="aperture_mm")
-        if self.sim.rig.active and have_matplotlib():
-            title = out.name + (f" ({', '.join(f'{k} = {v:g}' for k, v in worlds[0].overrides.items())})" if suffix else "")
-            plot_ensemble_load_displacement(histories, out / f"ensemble_load_displacement{suffix}.png", title=title)
+        write_group_files(self.out_dir, [run.out_dir for run in worlds], worlds[0].overrides, self.sim.rig.active, suffix)
+
+
+def write_group_files(out: Path, world_dirs: list, overrides: dict, plate_run: bool, suffix: str = ""):
+    """Write ``ensemble{suffix}.csv``, the sieve bands and, for a plate run, the load-displacement
+    band picture into ``out`` from the run folders ``world_dirs`` of one group of worlds (their
+    varied values ``overrides``, named in the picture's title when ``suffix`` is set)."""
+    histories = [read_history(Path(d) / "history.csv") for d in world_dirs]
+    write_ensemble_csv(out / f"ensemble{suffix}.csv", histories)
+    for name in ("sieve", "sieve_by_height"):
+        tables = [Path(d) / f"{name}.csv" for d in world_dirs]
+        if all(t.is_file() for t in tables):
+            write_ensemble_csv(out / f"ensemble_{name}{suffix}.csv", [read_history(t) for t in tables], axis="aperture_mm")
+    if plate_run and have_matplotlib():
+        title = out.name + (f" ({', '.join(f'{k} = {v:g}' for k, v in overrides.items())})" if suffix else "")
+        plot_ensemble_load_displacement(histories, out / f"ensemble_load_displacement{suffix}.png", title=title)
+
+
+def run_figures(sim) -> dict:
+    """The ensemble-wide figures of ``ensemble_summary.json`` for the model ``sim`` steps: its size,
+    step, steps and timing."""
+    model = sim.model
+    return {
+        "block_count": model.block_count,
+        "beam_count": model.beam_count,
+        "dt": sim.dt,
+        "steps": sim.step_count,
+        "wall_seconds": sim.stepping_seconds,
+        "tet_steps_per_second": model.block_count * sim.step_count / sim.stepping_seconds if sim.stepping_seconds > 0 else 0.0,
+    }
+
+
+def grouped_summary(summaries: list, seeds: list, figures: dict, groups: list, vary: dict) -> dict:
+    """``ensemble_summary.json`` of worlds with the per-world ``summaries`` and ``seeds``: one
+    :func:`ensemble_summary` of all, or with ``ensemble.vary`` (``groups``: ``(overrides, world
+    indices)`` per varied value, more than one) one per group under ``groups``."""
+    if len(groups) == 1:
+        return ensemble_summary(summaries, seeds, figures)
+    summary = ensemble_summary([], seeds, figures)
+    summary["vary"] = dict(vary)
+    summary["groups"] = [
+        dict(ensemble_summary([summaries[k] for k in members], [seeds[k] for k in members], figures), vary=value, worlds=members)
+        for value, members in groups
+    ]
+    return summary
 
 
 def is_ensemble_folder(run_dir) -> bool:
@@ -355,22 +382,11 @@ def resume_ensemble(run_dir, overrides=(), quiet=True) -> Ensemble:
     return ensemble
 
 
-def ensemble_summary(summaries: list, seeds: list, sim) -> dict:
-    """``ensemble_summary.json``: the worlds' count and seeds, the ensemble's size and timing, and each
-    numeric figure of the worlds' summaries (top level and one level of nesting, ``a.b``) with its
-    :func:`interval` and per-world ``values``."""
-    model = sim.model
-    out = {
-        "world_count": len(summaries),
-        "seeds": list(seeds),
-        "block_count": model.block_count,
-        "beam_count": model.beam_count,
-        "dt": sim.dt,
-        "steps": sim.step_count,
-        "wall_seconds": sim.stepping_seconds,
-        "tet_steps_per_second": model.block_count * sim.step_count / sim.stepping_seconds if sim.stepping_seconds > 0 else 0.0,
-        "figures": {},
-    }
+def ensemble_summary(summaries: list, seeds: list, figures: dict) -> dict:
+    """``ensemble_summary.json``: the worlds' count and seeds, the ensemble-wide ``figures`` (size and
+    timing, :func:`run_figures`), and each numeric figure of the worlds' summaries (top level and one
+    level of nesting, ``a.b``) with its :func:`interval` and per-world ``values``."""
+    out = {"world_count": len(summaries), "seeds": list(seeds), **figures, "figures": {}}
     flat = [_flatten(s) for s in summaries]
     keys = [k for k in flat[0] if all(k in f for f in flat)] if flat else []
     for key in keys:

@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 
 from .. import output
+from ..cluster import run_cluster
 from ..config import load_config
 from ..ensemble import Ensemble, is_ensemble_folder, resume_ensemble
 from ..errors import GranwarpError
@@ -32,6 +33,9 @@ def add_run_parser(subparsers):
     run.add_argument("--device", help="cpu or cuda:0 (overrides simulation.device)")
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value")
     run.add_argument("--quiet", action="store_true", help="print errors only (no progress, no summary line)")
+    run.add_argument("--cluster", nargs="?", const="local", metavar="ADDRESS",
+                     help="run the [ensemble] over the Dask scheduler at ADDRESS, or alone: over a local cluster (one worker per GPU or CPU core)")
+    run.add_argument("--workers", type=int, metavar="N", help="workers of the local --cluster")
     run.set_defaults(func=cmd_run)
     return run
 
@@ -75,6 +79,10 @@ def cmd_run(args) -> int:
         raise GranwarpError(f"run --resume takes no CONFIG (it reads {args.resume}/config.toml; change values with --set)")
     if args.resume is not None and args.overwrite:
         raise GranwarpError("run --resume continues the run in DIR; --overwrite starts a new one: pass one of them")
+    if args.cluster is not None and args.resume is not None:
+        raise GranwarpError("run --cluster starts a new ensemble; resume each part with run --resume DIR/parts/part_PP")
+    if args.workers is not None and args.cluster != "local":
+        raise GranwarpError("--workers sets the size of a local cluster: pass it with --cluster and no address")
     if args.quiet:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # --quiet: errors only (mesh and calibration cache notices)
@@ -89,6 +97,8 @@ def _start(args, overrides):
         keep = [args.config] + ([cfg.grains.mesh_file] if cfg.grains.mesh_file else [])
         check_run_folder(args.out, overwrite=args.overwrite, keep=keep)  # before any meshing
     quiet_warp(args.quiet)
+    if args.cluster is not None:
+        return _run_cluster(cfg, args)
     with _StopOnSignal() as stop:
         if args.resume is not None:
             if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
@@ -110,6 +120,19 @@ def _start(args, overrides):
                 clear_run_outputs(args.out)
         stop.sim = sim
         return _run(sim, args)
+
+
+def _run_cluster(cfg, args):
+    """``run --cluster``: the ensemble over Dask workers, gathered into ``--out``."""
+    if args.overwrite:
+        clear_run_outputs(args.out)
+    address = None if args.cluster == "local" else args.cluster
+    result = run_cluster(cfg, args.out, address=address, workers=args.workers)
+    if not args.quiet:
+        s = result.summary
+        print(f"granwarp: done: {s['world_count']} worlds in {s['parts']} parts, {s['steps']} steps, "
+              f"{s['tet_steps_per_second']:.3g} tet-steps/s; outputs in {result.out_dir}", file=sys.stderr)
+    return 0
 
 
 def _mute(sim):

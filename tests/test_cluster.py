@@ -1,0 +1,92 @@
+"""Ensembles over a Dask cluster: the worlds split into parts run by workers, gathered into one ensemble folder."""
+
+import json
+
+import pytest
+from helpers import CRUSH, DEVICES
+
+import granwarp as gw
+from granwarp.cli import main
+from granwarp.cluster import split_worlds
+from granwarp.scene import ensemble_worlds
+
+# the reduced crush with weak brittle bonds and a fast plate, as tests/test_ensemble.py runs it: each
+# seed's grains break and reach the stop load at their own step
+FAST_CRUSH = [
+    "simulation.duration=0.006",
+    "simulation.dt=2.0e-7",
+    "simulation.output_interval=1.0e-4",
+    "material.unbreakable=false",
+    "material.tensile_strength=3.0e4",
+    "material.shear_strength=9.0e4",
+    "material.fracture_energy=0",
+    "plate.velocity=0.5",
+    "plate.stop_force=700.0",
+    "output.frames=2",
+]
+
+#: figures that are the parts' and not the physics': timing and the shared contact bookkeeping
+NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_redos", "contact_skin", "dt_critical"}
+
+
+def _config(tmp_path, overrides):
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    return gw.load_config(path, overrides=FAST_CRUSH + list(overrides))
+
+
+def _physics(figures: dict) -> dict:
+    return {k: v for k, v in figures.items() if k.split(".")[0] not in NOT_COMPARED}
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_cluster_ensemble_is_the_single_process_one(tmp_path, device):
+    """Check that a 3-world ensemble run over a local cluster of 2 workers (parts of 2 and 1 worlds)
+    writes the folder of the single-process ensemble: every world's history, fragments and summary,
+    the ensemble tables and config to the byte, the ensemble summary's figures but for timing."""
+    cfg = _config(tmp_path, ["ensemble.count=3", "simulation.seed=4", f'simulation.device="{device}"'])
+    gw.Ensemble(cfg, out_dir=tmp_path / "one", device=device).run()
+    result = gw.run_cluster(cfg, tmp_path / "two", workers=2)
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert result.summary["parts"] == 2 and result.summary["world_count"] == 3
+    for k in range(3):
+        world = f"world_{k:03d}"
+        for name in ("history.csv", "fragments.csv", "sieve.csv", "config.toml"):
+            assert (one / world / name).read_bytes() == (two / world / name).read_bytes(), f"{world}/{name}"
+        a, b = (json.loads((d / world / "summary.json").read_text()) for d in (one, two))
+        assert _physics(a) == _physics(b), world
+    for name in ("ensemble.csv", "ensemble_sieve.csv", "ensemble_sieve_by_height.csv", "config.toml"):
+        assert (one / name).read_bytes() == (two / name).read_bytes(), name
+    a, b = (json.loads((d / "ensemble_summary.json").read_text()) for d in (one, two))
+    assert a["seeds"] == b["seeds"] == [4, 5, 6]
+    assert _physics(a["figures"]) == _physics(b["figures"])
+    assert (two / "ensemble_load_displacement.png").is_file()
+
+
+def test_parts_follow_the_worlds_and_never_mix_varied_values(tmp_path):
+    """Check that 10 worlds (5 seeds at two plate speeds) split into at most 3 parts keep the world
+    order, put one plate speed in each part, and that each part's ensemble is its slice of the worlds."""
+    cfg = _config(tmp_path, ["ensemble.count=5", 'ensemble.vary={ "plate.velocity" = [0.5, 0.25] }'])
+    layout = ensemble_worlds(cfg)
+    parts = split_worlds(cfg, 3)
+    assert [k for _, members in parts for k in members] == list(range(10))
+    for part_cfg, members in parts:
+        assert ensemble_worlds(part_cfg) == [layout[k] for k in members]
+        assert len({layout[k][1]["plate.velocity"] for k in members}) == 1
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--cluster"], "runs an ensemble"),
+        (["--workers", "2"], "--workers sets the size of a local cluster"),
+    ],
+)
+def test_cluster_mistakes_are_one_line(tmp_path, capsys, extra, message):
+    """Refuse --cluster for a config without [ensemble], and --workers without --cluster, with one
+    line naming the fix (exit 2)."""
+    path = tmp_path / "crush.toml"
+    path.write_text(CRUSH)
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
