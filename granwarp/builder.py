@@ -312,8 +312,14 @@ class ModelBuilder:
                 stacklevel=2,
             )
 
-        h_block = float(np.mean(length)) if len(length) else float(np.cbrt(np.mean(volume)))
-        kn = mat.contact_stiffness if mat.contact_stiffness is not None else default_contact_stiffness(mat, h_block)
+        # each world's contact stiffness from its own blocks (the stiffness of the single run it is)
+        world_kn = []
+        for w in range(worlds["count"]):
+            b0, b1 = worlds["beam_start"][w], worlds["beam_start"][w + 1]
+            k0, k1 = worlds["block_start"][w], worlds["block_start"][w + 1]
+            h_block = float(np.mean(length[b0:b1])) if b1 > b0 else float(np.cbrt(np.mean(volume[k0:k1])))
+            world_kn.append(mat.contact_stiffness if mat.contact_stiffness is not None else default_contact_stiffness(mat, h_block))
+        kn = world_kn[0]
         ks_ratio = mat.shear_stiffness_ratio if mat.shear_stiffness_ratio is not None else 1.0 / (2.0 * (1.0 + mat.poisson))
 
         if worlds["wall_count"] > MAX_WALLS:
@@ -335,6 +341,9 @@ class ModelBuilder:
 
         def arr(a, dtype):
             return wp.array(np.ascontiguousarray(a), dtype=dtype, device=model.device)
+
+        model.world_contact_normal_stiffness = arr(np.array(world_kn, np.float32), float)
+        model.world_contact_shear_stiffness = arr((np.array(world_kn, np.float64) * ks_ratio).astype(np.float32), float)
 
         model.block_rest_position = arr(centroid.astype(np.float32), wp.vec3)
         model.block_rest_vertices = arr(rel.reshape(-1, 3).astype(np.float32), wp.vec3)
@@ -366,7 +375,8 @@ class ModelBuilder:
         walls = self.walls
         model.wall_normal = arr(np.array([w.normal for w in walls], np.float32).reshape(-1, 3), wp.vec3)
         model.wall_friction = arr(np.array([w.friction for w in walls], np.float32), float)
-        model.wall_stiffness = arr(np.array([w.stiffness or kn for w in walls], np.float32), float)
+        wall_world = np.repeat(np.arange(worlds["count"]), worlds["wall_count"])
+        model.wall_stiffness = arr(np.array([w.stiffness or world_kn[k] for w, k in zip(walls, wall_world)], np.float32), float)
         model.wall_names = [w.name for w in walls]
         mps = self.measuring_points
         model.measure_wall = arr(np.array([m[0] for m in mps], np.int32), wp.int32)
@@ -444,6 +454,7 @@ class ModelBuilder:
             "world_beam_start": worlds["beam_start"],
             "world_grain_start": worlds["grain_start"],
             "world_measure_start": worlds["measure_start"],
+            "world_contact_normal_stiffness": np.array(world_kn, np.float64),
             "world_plate_wall": np.array(plates, np.int64),
             "world_base_wall": np.array(bases, np.int64),
         }
@@ -600,7 +611,7 @@ def critical_time_step(model, grains=None) -> float:
     face_max = np.max([geometry.triangle_area(verts[:, a], verts[:, b], verts[:, c]) for a, b, c in faces], axis=0)
     r = np.linalg.norm(verts, axis=2).max(axis=1)
     i_min = np.linalg.eigvalsh(inertia)[:, 0]
-    kn = model.contact_normal_stiffness
+    kn = float(np.max(model.host.get("world_contact_normal_stiffness", [model.contact_normal_stiffness])))
     if model.wall_count:
         kn = max(kn, float(np.max(model.wall_stiffness.numpy())))
     if model.contact_law == CONTACT_LAWS.index("overlap_volume"):

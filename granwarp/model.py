@@ -46,7 +46,9 @@ class Model:
         zero and it breaks (1: brittle, the default; from ``material.fracture_energy``, see
         :func:`granwarp.builder.softening_limit`).
     Walls: ``wall_normal`` (W,) unit vec3 into the domain, ``wall_friction`` (W,).
-    Contact: ``contact_normal_stiffness`` kn (Pa/m), ``contact_shear_stiffness`` ks (Pa/m),
+    Contact: ``world_contact_normal_stiffness`` (M,) kn (Pa/m) and ``world_contact_shear_stiffness`` (M,)
+    ks (Pa/m) of each world (from its own blocks' size: the stiffness of the single run it is;
+    ``contact_normal_stiffness`` and ``contact_shear_stiffness``, floats, are world 0's),
     ``contact_damping_ratio`` (from the restitution, :func:`granwarp.material.restitution_damping_factor`), ``contact_friction`` (block-block),
     ``contact_law`` (int: the index of ``material.contact_law`` in :data:`granwarp.material.CONTACT_LAWS`,
     0 common plane, 1 overlap volume; the contact stages pick their kernels by it).

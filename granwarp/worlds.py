@@ -112,6 +112,11 @@ def world_model(model: Model, w: int) -> Model:
     view.base_wall = base - k0 if base >= 0 else -1
     view.world_plate_wall = arr(np.array([view.plate_wall], np.int32), wp.int32)
     view.world_base_wall = arr(np.array([view.base_wall], np.int32), wp.int32)
+    kn = model.world_contact_normal_stiffness.numpy()[w : w + 1]
+    ks = model.world_contact_shear_stiffness.numpy()[w : w + 1]
+    view.world_contact_normal_stiffness = arr(kn, float)
+    view.world_contact_shear_stiffness = arr(ks, float)
+    view.contact_normal_stiffness, view.contact_shear_stiffness = float(kn[0]), float(ks[0])
     view.wall_names = list(model.wall_names[k0:k1])
     view.measure_names = list(model.measure_names[m0:m1])
     tets = np.asarray(h["tets"][b0:b1], dtype=np.int64)
@@ -127,7 +132,8 @@ def world_model(model: Model, w: int) -> Model:
         host[name] = h[name][k0:k1]
     host.update(points=h["points"][p0:p1], tets=tets - p0, block_grain=grain, beam_blocks=beams, block_world=np.zeros(b1 - b0, np.int32))
     host.update(world_block_start=np.array([0, b1 - b0]), world_beam_start=np.array([0, e1 - e0]), world_grain_start=np.array([0, g1 - g0]),
-                world_measure_start=np.array([0, m1 - m0]), world_plate_wall=np.array([view.plate_wall]), world_base_wall=np.array([view.base_wall]))
+                world_measure_start=np.array([0, m1 - m0]), world_plate_wall=np.array([view.plate_wall]), world_base_wall=np.array([view.base_wall]),
+                world_contact_normal_stiffness=h["world_contact_normal_stiffness"][w : w + 1])
     view.host = host
     return view
 

@@ -179,8 +179,8 @@ def make_block_contact_kernel(law: int):
         block_rest_vertices: wp.array(dtype=wp.vec3),
         block_inv_mass: wp.array(dtype=float),
         block_face_area: wp.array(dtype=float),
-        normal_stiffness: float,
-        shear_stiffness: float,
+        world_normal_stiffness: wp.array(dtype=float),
+        world_shear_stiffness: wp.array(dtype=float),
         damping_ratio: float,
         friction: float,
         dt: float,
@@ -221,6 +221,8 @@ def make_block_contact_kernel(law: int):
         i = candidate_owner[s]
         j = candidate_block[s]
         world = block_world[i]
+        normal_stiffness = world_normal_stiffness[world]
+        shear_stiffness = world_shear_stiffness[world]
         x_i = block_rest_position[i] + block_displacement[i]
         x_j = block_rest_position[j] + block_displacement[j]
         q_i = block_orientation[i]
@@ -504,8 +506,8 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, su
             model.block_rest_vertices,
             model.block_inv_mass,
             model.block_face_area,
-            model.contact_normal_stiffness,
-            model.contact_shear_stiffness,
+            model.world_contact_normal_stiffness,
+            model.world_contact_shear_stiffness,
             model.contact_damping_ratio,
             model.contact_friction,
             float(dt),

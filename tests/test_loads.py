@@ -1,0 +1,99 @@
+"""The step's fixed-point sums: order-free, per-world power-of-two units, out-of-range terms made loud."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+from helpers import DEVICES, bipyramid
+
+from granwarp.builder import Material, ModelBuilder
+from granwarp.kernels.loads import (
+    BOUND_COUNTS,
+    LoadSums,
+    add_block_load,
+    fixed_units,
+    launch_read_loads,
+    launch_reset_loads,
+    make_load_sums,
+)
+
+
+def _model(device, scales=(1.0,)):
+    """One bipyramid per world, world ``k`` scaled by ``scales[k]`` (a floor in each)."""
+    points, tets = bipyramid()
+    b = ModelBuilder(Material(unbreakable=True), gravity=(0.0, 0.0, 0.0))
+    for k, s in enumerate(scales):
+        if k:
+            b.begin_world()
+        b.add_grains(points * s + np.array([0.0, 0.0, 0.01]), tets, np.zeros(2, int))
+        b.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor")
+    return b.finalize(device)
+
+
+@wp.kernel
+def _add_terms_kernel(sums: LoadSums, order: wp.array(dtype=wp.int32), terms: wp.array(dtype=wp.vec3)):
+    t = wp.tid()
+    k = order[t]
+    add_block_load(sums, 0, 1, terms[k], -terms[k])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_sum_is_the_same_in_any_order(device):
+    """Check that 4096 force terms spanning eight decades, added to one block in three different
+    orders, give the same int64 sum bit for bit, and that it is the float64 sum to within half a
+    unit per term."""
+    model = _model(device)
+    rng = np.random.default_rng(3)
+    terms = (rng.standard_normal((4096, 3)) * 10.0 ** rng.uniform(-4, 4, (4096, 1))).astype(np.float32)
+    terms_wp = wp.array(terms, dtype=wp.vec3, device=device)
+    sums = make_load_sums(model)
+    got = []
+    for seed in range(3):
+        order = np.random.default_rng(seed).permutation(len(terms)).astype(np.int32)
+        launch_reset_loads(model, model.state(), sums)
+        wp.launch(_add_terms_kernel, dim=len(terms), inputs=[sums, wp.array(order, dtype=wp.int32, device=device), terms_wp], device=device)
+        got.append(sums.block_force.numpy()[1].copy())
+    assert all(np.array_equal(got[0], g) for g in got[1:])
+    unit = sums.units.numpy()[0]["force"]
+    exact = terms.astype(np.float64).sum(axis=0)
+    assert np.all(np.abs(got[0] * unit - exact) <= 0.5 * unit * len(terms))
+
+
+def test_units_are_powers_of_two_of_each_world_alone():
+    """Check that each world's units are powers of two at most its bound over 2^55 counts (a force
+    bound from the world's own blocks), that a world twice the size gets a coarser force unit, and
+    that a world's units and contact stiffness are those of its scene built alone."""
+    model = _model("cpu", scales=(1.0, 2.0))
+    units = fixed_units(model)
+    for u in units:
+        for name in ("force", "torque", "energy", "wall_force", "mass", "moment", "momentum", "angular_momentum", "inertia"):
+            value = getattr(u, name)
+            assert value > 0.0 and math.log2(value) == int(math.log2(value)), name
+            assert getattr(u, name + "_scale") * value == 1.0
+    assert units[1].force > units[0].force
+    for k, s in enumerate((1.0, 2.0)):
+        single = _model("cpu", scales=(s,))
+        alone = fixed_units(single)[0]
+        assert all(getattr(alone, n) == getattr(units[k], n) for n in ("force", "torque", "energy", "mass", "momentum", "inertia"))
+        assert model.world_contact_normal_stiffness.numpy()[k] == single.world_contact_normal_stiffness.numpy()[0]
+        assert model.wall_stiffness.numpy()[k] == single.wall_stiffness.numpy()[0]
+    assert units[0].force * BOUND_COUNTS <= 16.0 * 1.0e30  # finite and well inside float64
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_an_out_of_range_term_makes_the_loads_nan(device):
+    """Check that a term past the sums' range (or not finite) is not wrapped into a wrong integer
+    sum: it sets the overflow flag, and the readout writes NaN loads, as a float sum would carry a
+    blow-up on."""
+    model = _model(device)
+    state = model.state()
+    sums = make_load_sums(model)
+    for bad in (1.0e30, float("nan")):
+        sums.overflow.zero_()
+        launch_reset_loads(model, state, sums)
+        terms = wp.array(np.array([[bad, 0.0, 0.0]], np.float32), dtype=wp.vec3, device=device)
+        wp.launch(_add_terms_kernel, dim=1, inputs=[sums, wp.array([0], dtype=wp.int32, device=device), terms], device=device)
+        assert sums.overflow.numpy()[0] == 1
+        launch_read_loads(model, state, state, sums)
+        assert np.isnan(state.block_force.numpy()).all() and np.isnan(state.block_torque.numpy()).all()
