@@ -29,6 +29,7 @@ import dataclasses
 import math
 import os
 import shutil
+import uuid
 from pathlib import Path
 
 import warp as wp
@@ -51,8 +52,8 @@ PARTS_DIR = "parts"
 
 
 def split_worlds(cfg: Config, parts: int) -> list:
-    """The worlds of ``cfg``'s ensemble in at most ``parts`` contiguous parts, none across two values of
-    ``ensemble.vary``: a list of ``(part config, world indices)``, each config the ensemble of its
+    """The worlds of ``cfg``'s ensemble in contiguous parts of at most ``ceil(worlds / parts)`` worlds,
+    none across two values of ``ensemble.vary`` (so up to ``parts`` plus the values less one parts): a list of ``(part config, world indices)``, each config the ensemble of its
     part's seeds (and its one varied value)."""
     layout = ensemble_worlds(cfg)
     per = max(1, math.ceil(len(layout) / max(1, parts)))
@@ -106,7 +107,11 @@ def _client(address: str | None, workers: int | None, device: str):
     if workers < 1:
         raise ConfigError(f"--workers {workers}: a local cluster needs at least one worker")
     cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-    return distributed.Client(cluster), cluster
+    try:
+        return distributed.Client(cluster), cluster
+    except Exception:
+        cluster.close()
+        raise
 
 
 def run_cluster(cfg: Config, out_dir, address: str | None = None, workers: int | None = None) -> EnsembleResult:
@@ -115,6 +120,9 @@ def run_cluster(cfg: Config, out_dir, address: str | None = None, workers: int |
     if cfg.ensemble is None:
         raise ConfigError("run --cluster runs an ensemble: add an [ensemble] section (ensemble.count or ensemble.seeds)")
     out = Path(out_dir)
+    taken = sorted(p.name for p in out.glob("world_*")) + ([PARTS_DIR] if (out / PARTS_DIR).exists() else [])
+    if taken:
+        raise ConfigError(f"{out} holds {taken[0]} already: run --cluster into a new --out folder (or pass --overwrite)")
     device = cfg.simulation.device
     client, cluster = _client(address, workers, device)
     try:
@@ -130,7 +138,7 @@ def run_cluster(cfg: Config, out_dir, address: str | None = None, workers: int |
             path = folder / "part.toml"
             atomic_write_text(path, config_mod.dumps(part_cfg))
             part_device = f"cuda:{p % gpus}" if gpus else device
-            futures.append(client.submit(run_part, str(path), str(folder), part_device, pure=False, key=f"granwarp-part-{p}-{out.name}"))
+            futures.append(client.submit(run_part, str(path), str(folder), part_device, pure=False, key=f"granwarp-part-{p}-{uuid.uuid4().hex}"))
         results = client.gather(futures)
     finally:
         client.close()

@@ -53,7 +53,7 @@ RUN_FILES = (
     "ensemble_load_displacement.png",
 )
 #: folders ``granwarp run`` writes in its ``--out`` folder (an ensemble's worlds: ``world_000``, ...)
-RUN_FOLDERS = ("frames",)
+RUN_FOLDERS = ("frames", "parts")  # parts: an ensemble run over a cluster (granwarp.cluster)
 #: glob pattern of an ensemble's world folders
 WORLD_FOLDERS = "world_[0-9][0-9][0-9]"
 #: glob pattern of the per-group files of an ensemble with ``ensemble.vary`` (``ensemble_00.csv``, ...)

@@ -50,7 +50,16 @@ from .contact_force import (
     overlap_spring,
     rigid_velocity,
 )
-from .loads import LoadSums, add_block_energy, add_block_load, add_world_energy, to_fixed
+from .loads import (
+    FixedUnits,
+    LoadSums,
+    add_block_energy,
+    add_block_load,
+    add_world_energy,
+    from_fixed_energy,
+    to_fixed_energy,
+    vec2l,
+)
 from .narrow_phase import tet_tet_common_plane
 from .overlap import depth_wrench, overlap_wrench, tet_tet_overlap
 from .wall_contact import block_vertices
@@ -113,7 +122,7 @@ def contact_filter_kernel(
     history_out: wp.array(dtype=wp.vec3),
     offset: wp.array(dtype=float),
     normal_spring: wp.array(dtype=wp.vec2),
-    frag_contact_energy: wp.array(dtype=wp.int64),
+    frag_contact_energy: wp.array(dtype=vec2l),
     active_slot: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
     work: wp.array(dtype=wp.float64),
@@ -124,7 +133,7 @@ def contact_filter_kernel(
     the expensive pass dense, so no GPU warp waits on one thread's 44-axis search. Also sums the
     stored spring energy of each fragment's contacts with other fragments into
     ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller; counts of
-    its world's ``sums.units[w].energy``). ``contact_law``:
+    its world's energy units, fine and coarse). ``contact_law``:
     ``Model.contact_law`` (what an opened slot's ``work`` holds)."""
     s = wp.tid()
     if s >= candidate_start[block_count]:
@@ -160,11 +169,19 @@ def contact_filter_kernel(
         f_i = block_fragment[i]
         f_j = block_fragment[j]
         if f_i != f_j:
-            e = to_fixed(wp.float64(energy), sums.units[world].energy_scale, sums.overflow)
+            e = to_fixed_energy(wp.float64(energy), sums.units[world], sums.overflow, world)
             wp.atomic_add(frag_contact_energy, f_i, e)
             wp.atomic_add(frag_contact_energy, f_j, e)
     slot = wp.atomic_add(active_count, 0, 1)
     active_slot[slot] = s
+
+
+@wp.func
+def fragment_pair_energy(frag_contact_energy: wp.array(dtype=vec2l), f_i: int, f_j: int, u: FixedUnits) -> float:
+    """The smaller of two fragments' sums of stored contact energy (J)."""
+    a = frag_contact_energy[f_i]
+    b = frag_contact_energy[f_j]
+    return float(wp.min(from_fixed_energy(a[0], a[1], u), from_fixed_energy(b[0], b[1], u)))
 
 
 def make_block_contact_kernel(law: int):
@@ -203,7 +220,7 @@ def make_block_contact_kernel(law: int):
         frag_velocity: wp.array(dtype=wp.vec3),
         frag_angular_velocity: wp.array(dtype=wp.vec3),
         frag_inv_inertia: wp.array(dtype=wp.mat33),
-        frag_contact_energy: wp.array(dtype=wp.int64),
+        frag_contact_energy: wp.array(dtype=vec2l),
         # outputs
         history_out: wp.array(dtype=wp.vec3),
         offset: wp.array(dtype=float),
@@ -270,7 +287,7 @@ def make_block_contact_kernel(law: int):
                     f_j, cp.point, cp.normal, frag_mass, frag_center, frag_inv_inertia
                 )
                 # the pair's stored energy: the smaller of the two fragments' sums over their contacts
-                energy = wp.max(energy, float(wp.float64(wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j])) * sums.units[world].energy) + stored_step)
+                energy = wp.max(energy, fragment_pair_energy(frag_contact_energy, f_i, f_j, sums.units[world]) + stored_step)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
             else:
                 # the two faces of a crack inside one fragment: the blocks are the bodies
@@ -361,7 +378,7 @@ def make_block_contact_kernel(law: int):
                 inv_m = inverse_point_mass(f_i, point, normal, frag_mass, frag_center, frag_inv_inertia) + inverse_point_mass(
                     f_j, point, normal, frag_mass, frag_center, frag_inv_inertia
                 )
-                energy = wp.max(energy, float(wp.float64(wp.min(frag_contact_energy[f_i], frag_contact_energy[f_j])) * sums.units[world].energy) + stored_step)
+                energy = wp.max(energy, fragment_pair_energy(frag_contact_energy, f_i, f_j, sums.units[world]) + stored_step)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
             else:
                 v_damp = wp.dot(v_rel, normal)

@@ -11,7 +11,7 @@ candidate list; without block contact the grains, ``Model.block_grain_root``). P
   about the centre);
 - ``wall_energy`` (J, F x W): the elastic energy stored in the normal springs of the fragment's
   contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_normal_spring[.][0]`` over its blocks;
-- ``contact_energy`` (F,) int64, counts of the energy unit of :mod:`granwarp.kernels.loads`: the same
+- ``contact_energy`` (F,) vec2l, fine and coarse counts of the energy units of :mod:`granwarp.kernels.loads`: the same
   over its contacts with other fragments (summed by the block contact stage's filter pass,
   :mod:`granwarp.kernels.block_contact`, and read by its second pass).
 
@@ -34,7 +34,7 @@ Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 
 import warp as wp
 
-from .loads import FixedUnits, from_fixed3, to_fixed, to_fixed3, vec3l, vec6l
+from .loads import FixedUnits, from_fixed3, from_fixed_energy, to_fixed, to_fixed3, to_fixed_energy, vec2l, vec3l, vec6l
 
 wp.set_module_options({"enable_backward": False})
 
@@ -49,15 +49,15 @@ def inverse_spd(a: wp.mat33):
 
 
 @wp.func
-def sym_fixed(a: wp.mat33, scale: wp.float64, overflow: wp.array(dtype=wp.int32)) -> vec6l:
+def sym_fixed(a: wp.mat33, scale: wp.float64, overflow: wp.array(dtype=wp.int32), w: int) -> vec6l:
     """The six independent entries (xx, yy, zz, xy, xz, yz) of the symmetric ``a`` in counts."""
     return vec6l(
-        to_fixed(wp.float64(a[0, 0]), scale, overflow),
-        to_fixed(wp.float64(a[1, 1]), scale, overflow),
-        to_fixed(wp.float64(a[2, 2]), scale, overflow),
-        to_fixed(wp.float64(0.5 * (a[0, 1] + a[1, 0])), scale, overflow),
-        to_fixed(wp.float64(0.5 * (a[0, 2] + a[2, 0])), scale, overflow),
-        to_fixed(wp.float64(0.5 * (a[1, 2] + a[2, 1])), scale, overflow),
+        to_fixed(wp.float64(a[0, 0]), scale, overflow, w),
+        to_fixed(wp.float64(a[1, 1]), scale, overflow, w),
+        to_fixed(wp.float64(a[2, 2]), scale, overflow, w),
+        to_fixed(wp.float64(0.5 * (a[0, 1] + a[1, 0])), scale, overflow, w),
+        to_fixed(wp.float64(0.5 * (a[0, 2] + a[2, 0])), scale, overflow, w),
+        to_fixed(wp.float64(0.5 * (a[1, 2] + a[2, 1])), scale, overflow, w),
     )
 
 
@@ -84,14 +84,15 @@ def fragment_accumulate_kernel(
     momentum_sum: wp.array(dtype=vec3l),
     angular_momentum_sum: wp.array(dtype=vec3l),
     inertia_sum: wp.array(dtype=vec6l),
-    wall_energy_sum: wp.array(dtype=wp.int64),
+    wall_energy_sum: wp.array(dtype=vec2l),
     overflow: wp.array(dtype=wp.int32),
 ):
     """Sum each block's mass, first moment, momentum, angular momentum and inertia about its
     fragment's root block into the root's slot, and the elastic energy of its wall contacts."""
     i = wp.tid()
     f = block_fragment[i]
-    units = world_units[block_world[i]]
+    w = block_world[i]
+    units = world_units[w]
     # offset from the root, from the small displacements first (float32 digits)
     r = (block_rest_position[i] - block_rest_position[f]) + (block_displacement[i] - block_displacement[f])
     m = 1.0 / block_inv_mass[i]
@@ -99,12 +100,12 @@ def fragment_accumulate_kernel(
     q = block_orientation[i]
     R = wp.quat_to_matrix(q)
     inertia_world = R * inverse_spd(block_inv_inertia[i]) * wp.transpose(R)  # the model keeps only the inverse
-    wp.atomic_add(mass_sum, f, to_fixed(wp.float64(m), units.mass_scale, overflow))
-    wp.atomic_add(moment_sum, f, to_fixed3(m * r, units.moment_scale, overflow))
-    wp.atomic_add(momentum_sum, f, to_fixed3(m * v, units.momentum_scale, overflow))
-    wp.atomic_add(angular_momentum_sum, f, to_fixed3(m * wp.cross(r, v) + block_angular_momentum[i], units.angular_momentum_scale, overflow))
+    wp.atomic_add(mass_sum, f, to_fixed(wp.float64(m), units.mass_scale, overflow, w))
+    wp.atomic_add(moment_sum, f, to_fixed3(m * r, units.moment_scale, overflow, w))
+    wp.atomic_add(momentum_sum, f, to_fixed3(m * v, units.momentum_scale, overflow, w))
+    wp.atomic_add(angular_momentum_sum, f, to_fixed3(m * wp.cross(r, v) + block_angular_momentum[i], units.angular_momentum_scale, overflow, w))
     eye = wp.identity(n=3, dtype=float)
-    wp.atomic_add(inertia_sum, f, sym_fixed(inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)), units.inertia_scale, overflow))
+    wp.atomic_add(inertia_sum, f, sym_fixed(inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)), units.inertia_scale, overflow, w))
 
     mask = block_wall_mask[i]
     if mask != 0:
@@ -112,7 +113,7 @@ def fragment_accumulate_kernel(
             if (mask >> k) & 1 != 0:
                 energy = wall_normal_spring[i * wall_count + k][0]
                 if energy > 0.0:
-                    wp.atomic_add(wall_energy_sum, f * wall_count + k, to_fixed(wp.float64(energy), units.energy_scale, overflow))
+                    wp.atomic_add(wall_energy_sum, f * wall_count + k, to_fixed_energy(wp.float64(energy), units, overflow, w))
 
 
 @wp.func
@@ -135,7 +136,7 @@ def fragment_finalize_kernel(
     momentum_sum: wp.array(dtype=vec3l),
     angular_momentum_sum: wp.array(dtype=vec3l),
     inertia_sum: wp.array(dtype=vec6l),
-    wall_energy_sum: wp.array(dtype=wp.int64),
+    wall_energy_sum: wp.array(dtype=vec2l),
     # motion out (root slots only)
     mass: wp.array(dtype=float),
     center: wp.array(dtype=wp.vec3),
@@ -170,7 +171,8 @@ def fragment_finalize_kernel(
     angular_velocity[f] = inv * L_center
     inv_inertia[f] = inv
     for k in range(wall_count):
-        wall_energy[f * wall_count + k] = from_fixed(wall_energy_sum[f * wall_count + k], units.energy)
+        e = wall_energy_sum[f * wall_count + k]
+        wall_energy[f * wall_count + k] = float(from_fixed_energy(e[0], e[1], units))
 
 
 class FragmentMotion:
@@ -187,15 +189,15 @@ class FragmentMotion:
         self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.inv_inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
         self.wall_energy = wp.zeros(max(n * model.world_wall_count, 1), dtype=float, device=dev)
-        #: counts of the energy unit of the block's world (``sums.units``), summed by the block contact's filter pass
-        self.contact_energy = wp.zeros(n, dtype=wp.int64, device=dev)
+        #: fine and coarse counts of the energy units of the block's world (``sums.units``), summed by the block contact's filter pass
+        self.contact_energy = wp.zeros(n, dtype=vec2l, device=dev)
         # the fixed-point sums of the accumulate pass
         self.mass_sum = wp.zeros(n, dtype=wp.int64, device=dev)
         self.moment_sum = wp.zeros(n, dtype=vec3l, device=dev)
         self.momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
         self.angular_momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
         self.inertia_sum = wp.zeros(n, dtype=vec6l, device=dev)
-        self.wall_energy_sum = wp.zeros(max(n * model.world_wall_count, 1), dtype=wp.int64, device=dev)
+        self.wall_energy_sum = wp.zeros(max(n * model.world_wall_count, 1), dtype=vec2l, device=dev)
         #: labels of the last update (the broad phase's array, or the model's grain roots)
         self.label = model.block_grain_root
         # recorded launches for one (state, label) pair: State never reallocates its arrays

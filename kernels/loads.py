@@ -14,8 +14,9 @@ largest of ``kn d^3`` (a contact pressed a block size ``d`` deep) and ``E_beam d
 strain 1), and ``F_max`` is at most :data:`BOUND_COUNTS` counts (the force unit is the power of two
 just below ``F_max / 2^55``, about ``10^-9`` N for 5 mm concrete tets: finer than float32 for any
 load above ``10^-2`` N). A term past
-:data:`TERM_LIMIT` counts (8 ``F_max``, or not finite) is not added; it sets ``overflow`` instead,
-and the readout then writes NaN loads, as a float sum would have carried the NaN. The readout turns
+:data:`TERM_LIMIT` counts (8 ``F_max``, or not finite) is not added; it sets its world's ``overflow`` instead,
+and the readout then writes NaN loads (blocks, walls, measuring points) in that world, as a float sum
+would have carried the NaN. The readout turns
 each sum back into float32 (loads) or adds it to the float64 accumulators of the State (energies).
 
 A stopped world's loads (``block_force``, ``block_torque``, ``wall_force``, ``measure_force``) keep
@@ -31,6 +32,7 @@ wp.set_module_options({"enable_backward": False})
 
 vec2l = wp.types.vector(2, dtype=wp.int64)
 vec3l = wp.types.vector(3, dtype=wp.int64)
+vec4l = wp.types.vector(4, dtype=wp.int64)
 vec6l = wp.types.vector(6, dtype=wp.int64)
 
 #: counts of a quantity's bound (its unit is the bound over this)
@@ -42,6 +44,12 @@ TERM_LIMIT = 2.0**58
 TOTAL_COUNTS = 2.0**57
 #: speed (m/s) above which a block's momentum term overflows: the fragment sums' bound
 SPEED_BOUND = 1.0e4
+#: an energy is two sums: the fine unit is its bound over 2^78 (a step's dashpot work of 10^-12 J is
+#: 10^6 counts in 5 mm concrete), and a term of 2^40 fine counts or more goes to the coarse sum, whose
+#: unit is 2^20 fine ones (2^-20 of the term or better); the coarse sum takes terms up to the bound
+ENERGY_FINE_COUNTS = 2.0**78
+ENERGY_SPLIT = 2.0**40
+ENERGY_COARSE_RATIO = 2.0**20
 
 
 @wp.struct
@@ -50,7 +58,8 @@ class FixedUnits:
 
     force: wp.float64  # N (block force, wall force, measuring-point force)
     torque: wp.float64  # N m
-    energy: wp.float64  # J (blocks, worlds, fragments)
+    energy: wp.float64  # J: the fine unit of the energies (blocks, worlds, fragments)
+    energy_coarse: wp.float64  # J: their coarse unit
     wall_force: wp.float64  # N (sums over a wall's blocks: a coarser unit)
     mass: wp.float64  # kg (fragment sums)
     moment: wp.float64  # kg m
@@ -60,6 +69,7 @@ class FixedUnits:
     force_scale: wp.float64
     torque_scale: wp.float64
     energy_scale: wp.float64
+    energy_coarse_scale: wp.float64
     wall_force_scale: wp.float64
     mass_scale: wp.float64
     moment_scale: wp.float64
@@ -71,18 +81,18 @@ class FixedUnits:
 @wp.struct
 class LoadSums:
     """The step's sums (counts of ``units``), zeroed by the reset stage where the world steps:
-    ``block_force`` (N,) vec3l, ``block_torque`` (N,) vec3l, ``block_energy`` (N,) vec2l (the
-    normal dashpots' work, the work left in opened contacts), ``wall_force`` (W,) vec3l,
-    ``measure_force`` (P,) int64, ``world_energy`` (M,) vec2l (Coulomb slip, broken and softening
-    beams); ``overflow`` (1,) int32: 1 once a term was out of range (kept until cleared); ``units``
+    ``block_force`` (N,) vec3l, ``block_torque`` (N,) vec3l, ``block_energy`` (N,) vec4l (the
+    normal dashpots' work, the work left in opened contacts; each fine and coarse, :func:`to_fixed_energy`),
+    ``wall_force`` (W,) vec3l, ``measure_force`` (P,) int64, ``world_energy`` (M,) vec4l (Coulomb
+    slip, broken and softening beams; each fine and coarse); ``overflow`` (M,) int32: 1 once a term of the world was out of range (kept: a blown-up world stays NaN); ``units``
     (M,) :class:`FixedUnits`: each world's units."""
 
     block_force: wp.array(dtype=vec3l)
     block_torque: wp.array(dtype=vec3l)
-    block_energy: wp.array(dtype=vec2l)
+    block_energy: wp.array(dtype=vec4l)
     wall_force: wp.array(dtype=vec3l)
     measure_force: wp.array(dtype=wp.int64)
-    world_energy: wp.array(dtype=vec2l)
+    world_energy: wp.array(dtype=vec4l)
     overflow: wp.array(dtype=wp.int32)
     units: wp.array(dtype=FixedUnits)
 
@@ -123,7 +133,8 @@ def _world_units(radius, e_beam, mass, diameter, kn) -> FixedUnits:
     values = {
         "force": force / BOUND_COUNTS,
         "torque": force * d / BOUND_COUNTS,
-        "energy": force * d / BOUND_COUNTS,
+        "energy": force * d / ENERGY_FINE_COUNTS,
+        "energy_coarse": force * d * ENERGY_COARSE_RATIO / ENERGY_FINE_COUNTS,
         "wall_force": force * 2.0**7 / BOUND_COUNTS,
         "mass": mass / TOTAL_COUNTS,
         "moment": mass * length / TOTAL_COUNTS,
@@ -141,71 +152,91 @@ def _world_units(radius, e_beam, mass, diameter, kn) -> FixedUnits:
 
 
 def make_load_sums(model) -> LoadSums:
-    """Zeroed sums for ``model`` (64 B per block, 24 B per wall, 8 B per measuring point, 160 B per world)."""
+    """Zeroed sums for ``model`` (80 B per block, 24 B per wall, 8 B per measuring point, 32 B and its units per world)."""
     dev = model.device
     s = LoadSums()
     s.block_force = wp.zeros(model.block_count, dtype=vec3l, device=dev)
     s.block_torque = wp.zeros(model.block_count, dtype=vec3l, device=dev)
-    s.block_energy = wp.zeros(model.block_count, dtype=vec2l, device=dev)
+    s.block_energy = wp.zeros(model.block_count, dtype=vec4l, device=dev)
     s.wall_force = wp.zeros(model.wall_count, dtype=vec3l, device=dev)
     s.measure_force = wp.zeros(model.measure_count, dtype=wp.int64, device=dev)
-    s.world_energy = wp.zeros(model.world_count, dtype=vec2l, device=dev)
-    s.overflow = wp.zeros(1, dtype=wp.int32, device=dev)
+    s.world_energy = wp.zeros(model.world_count, dtype=vec4l, device=dev)
+    s.overflow = wp.zeros(model.world_count, dtype=wp.int32, device=dev)
     s.units = wp.array(fixed_units(model), dtype=FixedUnits, device=dev)
     return s
 
 
 @wp.func
-def to_fixed(x: wp.float64, scale: wp.float64, overflow: wp.array(dtype=wp.int32)) -> wp.int64:
-    """``x`` in counts (``scale``: counts per unit of ``x``), rounded to the nearest; 0 and the
-    overflow flag for a term past :data:`TERM_LIMIT` or not finite."""
+def to_fixed(x: wp.float64, scale: wp.float64, overflow: wp.array(dtype=wp.int32), w: int) -> wp.int64:
+    """``x`` in counts (``scale``: counts per unit of ``x``), rounded to the nearest; 0 and world
+    ``w``'s overflow flag for a term past :data:`TERM_LIMIT` or not finite."""
     y = x * scale
     if not (wp.abs(y) <= wp.float64(TERM_LIMIT)):
-        overflow[0] = 1
+        overflow[w] = 1
         return wp.int64(0)
     return wp.int64(wp.round(y))
 
 
 @wp.func
-def to_fixed3(v: wp.vec3, scale: wp.float64, overflow: wp.array(dtype=wp.int32)) -> vec3l:
+def to_fixed3(v: wp.vec3, scale: wp.float64, overflow: wp.array(dtype=wp.int32), w: int) -> vec3l:
     """:func:`to_fixed` of each component of ``v``."""
     return vec3l(
-        to_fixed(wp.float64(v[0]), scale, overflow), to_fixed(wp.float64(v[1]), scale, overflow), to_fixed(wp.float64(v[2]), scale, overflow)
+        to_fixed(wp.float64(v[0]), scale, overflow, w), to_fixed(wp.float64(v[1]), scale, overflow, w), to_fixed(wp.float64(v[2]), scale, overflow, w)
     )
+
+
+@wp.func
+def to_fixed_energy(x: wp.float64, u: FixedUnits, overflow: wp.array(dtype=wp.int32), w: int) -> vec2l:
+    """An energy term ``x`` (J) as (fine, coarse) counts: fine below :data:`ENERGY_SPLIT` fine counts,
+    else coarse (the overflow flag past the coarse sum's range or not finite)."""
+    y = x * u.energy_scale
+    if wp.abs(y) < wp.float64(ENERGY_SPLIT):
+        return vec2l(wp.int64(wp.round(y)), wp.int64(0))
+    return vec2l(wp.int64(0), to_fixed(x, u.energy_coarse_scale, overflow, w))
+
+
+@wp.func
+def from_fixed_energy(fine: wp.int64, coarse: wp.int64, u: FixedUnits) -> wp.float64:
+    """A (fine, coarse) energy sum back in J."""
+    return wp.float64(fine) * u.energy + wp.float64(coarse) * u.energy_coarse
 
 
 @wp.func
 def add_block_load(sums: LoadSums, w: int, i: int, force: wp.vec3, torque: wp.vec3):
     """Add ``force`` (N) and ``torque`` (N m) to block ``i``'s sums (``w``: its world)."""
     u = sums.units[w]
-    wp.atomic_add(sums.block_force, i, to_fixed3(force, u.force_scale, sums.overflow))
-    wp.atomic_add(sums.block_torque, i, to_fixed3(torque, u.torque_scale, sums.overflow))
+    wp.atomic_add(sums.block_force, i, to_fixed3(force, u.force_scale, sums.overflow, w))
+    wp.atomic_add(sums.block_torque, i, to_fixed3(torque, u.torque_scale, sums.overflow, w))
 
 
 @wp.func
 def add_wall_force(sums: LoadSums, w: int, k: int, force: wp.vec3):
     """Add ``force`` (N) to wall ``k``'s sum (``w``: its world)."""
-    wp.atomic_add(sums.wall_force, k, to_fixed3(force, sums.units[w].wall_force_scale, sums.overflow))
+    wp.atomic_add(sums.wall_force, k, to_fixed3(force, sums.units[w].wall_force_scale, sums.overflow, w))
 
 
 @wp.func
 def add_measure_force(sums: LoadSums, w: int, m: int, force: float):
     """Add ``force`` (N) to measuring point ``m``'s sum (``w``: its world)."""
-    wp.atomic_add(sums.measure_force, m, to_fixed(wp.float64(force), sums.units[w].wall_force_scale, sums.overflow))
+    wp.atomic_add(sums.measure_force, m, to_fixed(wp.float64(force), sums.units[w].wall_force_scale, sums.overflow, w))
 
 
 @wp.func
 def add_block_energy(sums: LoadSums, w: int, i: int, dashpot: wp.float64, contact_loss: wp.float64):
     """Add the dashpot work and the contact loss (J) to block ``i``'s bins (``w``: its world)."""
-    e = sums.units[w].energy_scale
-    wp.atomic_add(sums.block_energy, i, vec2l(to_fixed(dashpot, e, sums.overflow), to_fixed(contact_loss, e, sums.overflow)))
+    u = sums.units[w]
+    a = to_fixed_energy(dashpot, u, sums.overflow, w)
+    b = to_fixed_energy(contact_loss, u, sums.overflow, w)
+    wp.atomic_add(sums.block_energy, i, vec4l(a[0], a[1], b[0], b[1]))
 
 
 @wp.func
 def add_world_energy(sums: LoadSums, w: int, friction: wp.float64, broken: wp.float64):
     """Add the friction and the broken or softening beams' energy (J) to world ``w``'s sums."""
-    e = sums.units[w].energy_scale
-    wp.atomic_add(sums.world_energy, w, vec2l(to_fixed(friction, e, sums.overflow), to_fixed(broken, e, sums.overflow)))
+    u = sums.units[w]
+    a = to_fixed_energy(friction, u, sums.overflow, w)
+    b = to_fixed_energy(broken, u, sums.overflow, w)
+    wp.atomic_add(sums.world_energy, w, vec4l(a[0], a[1], b[0], b[1]))
 
 
 @wp.func
@@ -236,7 +267,7 @@ def reset_loads_kernel(
         if world_active[block_world[t]] != 0:
             sums.block_force[t] = vec3l()
             sums.block_torque[t] = vec3l()
-            sums.block_energy[t] = vec2l()
+            sums.block_energy[t] = vec4l()
     if t < wall_count:
         if world_active[wall_world[t]] != 0:
             sums.wall_force[t] = vec3l()
@@ -245,7 +276,7 @@ def reset_loads_kernel(
             sums.measure_force[t] = wp.int64(0)
     if t < world_count:
         if world_active[t] != 0:
-            sums.world_energy[t] = vec2l()
+            sums.world_energy[t] = vec4l()
 
 
 @wp.kernel
@@ -273,40 +304,43 @@ def read_loads_kernel(
 ):
     """Thread ``t`` writes the loads of block, wall and measuring point ``t`` from their sums and adds
     the energies of block and world ``t`` to the State's accumulators, where the world is active
-    (NaN loads once ``sums.overflow`` is set)."""
+    (NaN loads once the world's ``sums.overflow`` is set)."""
     t = wp.tid()
-    bad = sums.overflow[0] != 0
     if t < block_count:
         w = block_world[t]
         if world_active[w] != 0:
             u = sums.units[w]
-            if bad:
+            if sums.overflow[w] != 0:
                 block_force[t] = wp.vec3(wp.nan)
                 block_torque[t] = wp.vec3(wp.nan)
             else:
                 block_force[t] = from_fixed3(sums.block_force[t], u.force)
                 block_torque[t] = from_fixed3(sums.block_torque[t], u.torque)
             e = sums.block_energy[t]
-            if e[0] != wp.int64(0):
-                block_energy_dashpot[t] = block_energy_dashpot[t] + wp.float64(e[0]) * u.energy
-            if e[1] != wp.int64(0):
-                block_energy_contact_loss[t] = block_energy_contact_loss[t] + wp.float64(e[1]) * u.energy
+            if e[0] != wp.int64(0) or e[1] != wp.int64(0):
+                block_energy_dashpot[t] = block_energy_dashpot[t] + from_fixed_energy(e[0], e[1], u)
+            if e[2] != wp.int64(0) or e[3] != wp.int64(0):
+                block_energy_contact_loss[t] = block_energy_contact_loss[t] + from_fixed_energy(e[2], e[3], u)
     if t < wall_count:
         w = wall_world[t]
         if world_active[w] != 0:
             wall_force[t] = from_fixed3(sums.wall_force[t], sums.units[w].wall_force)
+            if sums.overflow[w] != 0:
+                wall_force[t] = wp.vec3(wp.nan)
     if t < measure_count:
         w = measure_world[t]
         if world_active[w] != 0:
             measure_force[t] = float(wp.float64(sums.measure_force[t]) * sums.units[w].wall_force)
+            if sums.overflow[w] != 0:
+                measure_force[t] = wp.nan
     if t < world_count:
         if world_active[t] != 0:
             e = sums.world_energy[t]
-            unit = sums.units[t].energy
-            if e[0] != wp.int64(0):
-                energy_friction[t] = energy_friction[t] + wp.float64(e[0]) * unit
-            if e[1] != wp.int64(0):
-                energy_broken[t] = energy_broken[t] + wp.float64(e[1]) * unit
+            u = sums.units[t]
+            if e[0] != wp.int64(0) or e[1] != wp.int64(0):
+                energy_friction[t] = energy_friction[t] + from_fixed_energy(e[0], e[1], u)
+            if e[2] != wp.int64(0) or e[3] != wp.int64(0):
+                energy_broken[t] = energy_broken[t] + from_fixed_energy(e[2], e[3], u)
 
 
 def _dims(model):

@@ -82,18 +82,19 @@ def test_units_are_powers_of_two_of_each_world_alone():
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_an_out_of_range_term_makes_the_loads_nan(device):
+def test_an_out_of_range_term_makes_its_worlds_loads_nan(device):
     """Check that a term past the sums' range (or not finite) is not wrapped into a wrong integer
-    sum: it sets the overflow flag, and the readout writes NaN loads, as a float sum would carry a
-    blow-up on."""
-    model = _model(device)
+    sum: it sets its world's overflow flag, and the readout writes NaN loads (blocks and walls) in
+    that world, as a float sum would carry a blow-up on, while the other world reads its own loads."""
+    model = _model(device, scales=(1.0, 1.0))
     state = model.state()
-    sums = make_load_sums(model)
     for bad in (1.0e30, float("nan")):
-        sums.overflow.zero_()
+        sums = make_load_sums(model)
         launch_reset_loads(model, state, sums)
         terms = wp.array(np.array([[bad, 0.0, 0.0]], np.float32), dtype=wp.vec3, device=device)
         wp.launch(_add_terms_kernel, dim=1, inputs=[sums, wp.array([0], dtype=wp.int32, device=device), terms], device=device)
-        assert sums.overflow.numpy()[0] == 1
+        assert list(sums.overflow.numpy()) == [1, 0]
         launch_read_loads(model, state, state, sums)
-        assert np.isnan(state.block_force.numpy()).all() and np.isnan(state.block_torque.numpy()).all()
+        force, wall = state.block_force.numpy(), state.wall_force.numpy()
+        assert np.isnan(force[:2]).all() and np.isnan(state.block_torque.numpy()[:2]).all() and np.isnan(wall[0]).all()
+        assert np.isfinite(force[2:]).all() and np.isfinite(wall[1]).all()
