@@ -9,11 +9,13 @@ is associative, so a sum is the same bit for bit whatever the order of its terms
 
 Each term is rounded to the nearest count of its unit, ``round(x / unit)``; the units come from
 bounds of each world of the model (:func:`fixed_units`; per world, so that a world of an ensemble
-sums as the single run of its seed does): a block's force term is at most ``F_max``, 16 times the
+sums as the single run of its seed does): a block's force term is bounded by ``F_max``, the
 largest of ``kn d^3`` (a contact pressed a block size ``d`` deep) and ``E_beam d^2`` (a beam at
-strain 1), and ``F_max`` is at most :data:`BOUND_COUNTS` counts (the force unit is the power of two
-just below ``F_max / 2^55``, about ``10^-9`` N for 5 mm concrete tets: finer than float32 for any
-load above ``10^-2`` N). A term past
+strain 1), both far beyond any load a block carries, and the force unit is the power of two just
+below ``F_max / 2^55`` (9.3e-10 N for 5 mm concrete tets, 3.7e-9 N for 10 mm: finer than float32's rounding
+of any load above 0.008 N and 0.03 N). Wall and measuring-point forces sum many blocks' terms in a unit
+2^7 times coarser (1.2e-7 N at 5 mm); an energy is a fine sum (1.7e-18 J at 5 mm) and a coarse one
+for its large terms (:func:`to_fixed_energy`). A term past
 :data:`TERM_LIMIT` counts (8 ``F_max``, or not finite) is not added; it sets its world's ``overflow`` instead,
 and the readout then writes NaN loads (blocks, walls, measuring points) in that world, as a float sum
 would have carried the NaN. The readout turns
@@ -126,7 +128,7 @@ def _world_units(radius, e_beam, mass, diameter, kn) -> FixedUnits:
     ``e_beam`` (its beams' Young's moduli E A L / (A L), Pa), ``mass`` (its blocks' inertial
     masses, kg), ``diameter`` (its grains', m), ``kn`` (the stiffest contact, Pa/m)."""
     d = 2.0 * float(radius.max()) if radius.size else 1.0e-3
-    force = 16.0 * max(kn * d**3, float(e_beam.max()) * d**2 if e_beam.size else 0.0, 1.0e-20)
+    force = max(kn * d**3, float(e_beam.max()) * d**2 if e_beam.size else 0.0, 1.0e-20)
     mass = max(float(mass.sum()), 1.0e-20)
     length = 2.0 * float(diameter.max() if diameter.size else 0.0) + d
     u = FixedUnits()

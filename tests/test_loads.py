@@ -78,7 +78,18 @@ def test_units_are_powers_of_two_of_each_world_alone():
         assert all(getattr(alone, n) == getattr(units[k], n) for n in ("force", "torque", "energy", "mass", "momentum", "inertia"))
         assert model.world_contact_normal_stiffness.numpy()[k] == single.world_contact_normal_stiffness.numpy()[0]
         assert model.wall_stiffness.numpy()[k] == single.wall_stiffness.numpy()[0]
-    assert units[0].force * BOUND_COUNTS <= 16.0 * 1.0e30  # finite and well inside float64
+    # the force unit is the power of two just below F_max / 2^55, F_max = max(kn d^3, E_beam d^2) of the world
+    h = model.host
+    starts = h["world_block_start"]
+    for k in range(2):
+        verts = np.asarray(h["block_rest_vertices"], dtype=np.float64).reshape(-1, 4, 3)[starts[k] : starts[k + 1]]
+        d = 2.0 * np.linalg.norm(verts, axis=2).max()
+        kn = max(float(model.world_contact_normal_stiffness.numpy()[k]), float(model.wall_stiffness.numpy()[k]))
+        f_max = kn * d**3
+        e0, e1 = h["world_beam_start"][k], h["world_beam_start"][k + 1]
+        e_beam = model.beam_axial_stiffness.numpy()[e0:e1].astype(np.float64) * h["beam_rest_length"][e0:e1] / h["beam_area"][e0:e1]
+        f_max = max(f_max, float(e_beam.max()) * d**2)
+        assert units[k].force <= f_max / BOUND_COUNTS < 2.0 * units[k].force
 
 
 @pytest.mark.parametrize("device", DEVICES)
