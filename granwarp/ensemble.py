@@ -347,6 +347,7 @@ def grouped_summary(summaries: list, seeds: list, figures: dict, groups: list, v
     if len(groups) == 1:
         return ensemble_summary(summaries, seeds, figures)
     summary = ensemble_summary([], seeds, figures)
+    summary["world_count"] = len(summaries)
     summary["vary"] = dict(vary)
     summary["groups"] = [
         dict(ensemble_summary([summaries[k] for k in members], [seeds[k] for k in members], figures), vary=value, worlds=members)

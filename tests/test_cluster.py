@@ -64,12 +64,14 @@ def test_cluster_ensemble_is_the_single_process_one(tmp_path, device):
 
 
 def test_parts_follow_the_worlds_and_never_mix_varied_values(tmp_path):
-    """Check that 10 worlds (5 seeds at two plate speeds) split into at most 3 parts keep the world
-    order, put one plate speed in each part, and that each part's ensemble is its slice of the worlds."""
+    """Check that 10 worlds (5 seeds at two plate speeds) split for 3 workers into parts of at most 4
+    keep the world order, put one plate speed in each part, and that each part's ensemble is its slice
+    of the worlds."""
     cfg = _config(tmp_path, ["ensemble.count=5", 'ensemble.vary={ "plate.velocity" = [0.5, 0.25] }'])
     layout = ensemble_worlds(cfg)
     parts = split_worlds(cfg, 3)
     assert [k for _, members in parts for k in members] == list(range(10))
+    assert len(parts) == 4 and max(len(m) for _, m in parts) == 4  # 4 + 1 | 4 + 1 worlds: ceil(10 / 3) per part
     for part_cfg, members in parts:
         assert ensemble_worlds(part_cfg) == [layout[k] for k in members]
         assert len({layout[k][1]["plate.velocity"] for k in members}) == 1

@@ -248,6 +248,7 @@ def test_varied_plate_speed_gives_each_world_its_single_run(tmp_path):
     result = gw.Ensemble(_config(tmp_path, ["ensemble.seeds=[4, 5]", vary] + short), out_dir=tmp_path / "ens").run()
     assert [g["vary"] for g in result.summary["groups"]] == [{"plate.velocity": 0.5}, {"plate.velocity": 0.4}]
     assert [g["worlds"] for g in result.summary["groups"]] == [[0, 1], [2, 3]]
+    assert result.summary["world_count"] == 4 and [g["world_count"] for g in result.summary["groups"]] == [2, 2]
     for k, (seed, speed) in enumerate([(4, 0.5), (5, 0.5), (4, 0.4), (5, 0.4)]):
         single = gw.Simulation(_config(tmp_path, [f"simulation.seed={seed}", f"plate.velocity={speed}"] + short), out_dir=tmp_path / f"s{k}")
         single.run()
