@@ -49,6 +49,8 @@ except ImportError:  # pragma: no cover - exercised only where distributed is mi
 
 #: the folder of the parts inside an ensemble folder
 PARTS_DIR = "parts"
+#: seconds to wait for a remote scheduler's first worker
+WORKER_WAIT = 60.0
 
 
 def split_worlds(cfg: Config, parts: int) -> list:
@@ -126,6 +128,11 @@ def run_cluster(cfg: Config, out_dir, address: str | None = None, workers: int |
     device = cfg.simulation.device
     client, cluster = _client(address, workers, device)
     try:
+        if address is not None:
+            try:
+                client.wait_for_workers(1, timeout=WORKER_WAIT)
+            except TimeoutError:
+                raise ConfigError(f"--cluster {address}: no worker joined that scheduler in {WORKER_WAIT:g} s; start one with 'dask worker {address}'") from None
         size = len(client.scheduler_info()["workers"]) or 1
         parts = split_worlds(cfg, size)
         out.mkdir(parents=True, exist_ok=True)

@@ -92,3 +92,16 @@ def test_cluster_mistakes_are_one_line(tmp_path, capsys, extra, message):
     assert main(["run", str(path), "--out", str(tmp_path / "out"), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_cluster_joins_a_running_scheduler(tmp_path):
+    """Check that --cluster ADDRESS runs the ensemble on the workers of a scheduler already running
+    (here a local one of 2 workers) and gathers what the single-process ensemble writes."""
+    distributed = pytest.importorskip("distributed")
+    cfg = _config(tmp_path, ["ensemble.count=2", "simulation.seed=7"])
+    gw.Ensemble(cfg, out_dir=tmp_path / "one").run()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        result = gw.run_cluster(cfg, tmp_path / "two", address=cluster.scheduler_address)
+    assert result.summary["parts"] == 2
+    for name in ("world_000/history.csv", "world_001/history.csv", "ensemble.csv"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
