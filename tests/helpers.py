@@ -29,6 +29,21 @@ def beam_loads(model, state, dt=0.0):
     launch_beam_forces(model, state, state, sums, dt)
     launch_read_loads(model, state, state, sums)
 
+#: overrides of :data:`CRUSH` for a fast breaking crush: weak brittle bonds and a fast plate, so that
+#: beams break within a few hundred steps and each seed's grains reach the 700 N stop load at their
+#: own step (seeds 4, 5, 6: about 800, 1300 and 1600)
+FAST_CRUSH = [
+    "simulation.duration=0.006",
+    "simulation.dt=2.0e-7",
+    "simulation.output_interval=1.0e-4",
+    "material.unbreakable=false",
+    "material.tensile_strength=3.0e4",
+    "material.shear_strength=9.0e4",
+    "material.fracture_energy=0",
+    "plate.velocity=0.5",
+    "plate.stop_force=700.0",
+]
+
 #: the reduced crush (validation/reduced_crush.toml): two coarse 4 cm grains side by side in a box, a
 #: plate at 0.05 m/s stopping at 1 kN, unbreakable beams (tests of the rig override what they need)
 CRUSH = (Path(__file__).resolve().parents[1] / "validation" / "reduced_crush.toml").read_text()

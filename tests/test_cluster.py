@@ -3,27 +3,15 @@
 import json
 
 import pytest
-from helpers import CRUSH, DEVICES
+from helpers import CRUSH, DEVICES, FAST_CRUSH
 
 import granwarp as gw
 from granwarp.cli import main
 from granwarp.cluster import split_worlds
 from granwarp.scene import ensemble_worlds
 
-# the reduced crush with weak brittle bonds and a fast plate, as tests/test_ensemble.py runs it: each
-# seed's grains break and reach the stop load at their own step
-FAST_CRUSH = [
-    "simulation.duration=0.006",
-    "simulation.dt=2.0e-7",
-    "simulation.output_interval=1.0e-4",
-    "material.unbreakable=false",
-    "material.tensile_strength=3.0e4",
-    "material.shear_strength=9.0e4",
-    "material.fracture_energy=0",
-    "plate.velocity=0.5",
-    "plate.stop_force=700.0",
-    "output.frames=2",
-]
+#: the fast crush of tests/helpers.py, with two frames per world
+FAST = [*FAST_CRUSH, "output.frames=2"]
 
 #: figures that are the parts' and not the physics': timing and the shared contact bookkeeping
 NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_redos", "contact_skin", "dt_critical"}
@@ -32,7 +20,7 @@ NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "con
 def _config(tmp_path, overrides):
     path = tmp_path / "crush.toml"
     path.write_text(CRUSH)
-    return gw.load_config(path, overrides=FAST_CRUSH + list(overrides))
+    return gw.load_config(path, overrides=FAST + list(overrides))
 
 
 def _physics(figures: dict) -> dict:

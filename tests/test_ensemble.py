@@ -4,26 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from helpers import CRUSH, DEVICES
+from helpers import CRUSH, DEVICES, FAST_CRUSH
 
 import granwarp as gw
 from granwarp.cli import main
 from granwarp.ensemble import interval, t975
 from granwarp.model import State
-
-# the reduced crush with weak brittle bonds and a fast plate: beams break within a few hundred steps
-# and each seed's grains reach the 700 N stop load at their own step (about 800, 1300 and 1600)
-FAST_CRUSH = [
-    "simulation.duration=0.006",
-    "simulation.dt=2.0e-7",
-    "simulation.output_interval=1.0e-4",
-    "material.unbreakable=false",
-    "material.tensile_strength=3.0e4",
-    "material.shear_strength=9.0e4",
-    "material.fracture_energy=0",
-    "plate.velocity=0.5",
-    "plate.stop_force=700.0",
-]
 
 #: summary keys that are not results of the physics: timing, and the ensemble's shared contact
 #: bookkeeping (its skin and rebuilds follow all worlds) and critical step (the smallest of them)
