@@ -36,10 +36,9 @@ import warp as wp
 
 from . import config as config_mod
 from .config import Config, EnsembleConfig, load_config
-from .ensemble import Ensemble, EnsembleResult, grouped_summary, run_figures, write_group_files
+from .ensemble import Ensemble, EnsembleResult, grouped_summary, run_figures, world_groups, write_group_files
 from .errors import ConfigError, GranwarpError
 from .output import atomic_write_text, write_json
-from .recorder import config_header
 from .scene import ensemble_worlds
 
 try:  # an optional dependency: granwarp[cluster]
@@ -59,14 +58,11 @@ def split_worlds(cfg: Config, parts: int) -> list:
     part's seeds (and its one varied value)."""
     layout = ensemble_worlds(cfg)
     per = max(1, math.ceil(len(layout) / max(1, parts)))
-    groups = {}
-    for k, (_, over) in enumerate(layout):
-        groups.setdefault(tuple(sorted(over.items())), []).append(k)
     out = []
-    for key, members in groups.items():
+    for over, members in world_groups(layout):
         for start in range(0, len(members), per):
             chunk = members[start:start + per]
-            vary = {name: [value] for name, value in key} or None
+            vary = {name: [value] for name, value in over.items()} or None
             ensemble = EnsembleConfig(seeds=[layout[k][0] for k in chunk], vary=vary)
             out.append((dataclasses.replace(cfg, ensemble=ensemble), chunk))
     return out
@@ -103,12 +99,15 @@ def _client(address: str | None, workers: int | None, device: str):
     if distributed is None:
         raise ConfigError("run --cluster needs Dask distributed: pip install 'granwarp[cluster]' (or pip install distributed)")
     if address is not None:
-        return distributed.Client(address), None
+        try:
+            return distributed.Client(address, timeout=WORKER_WAIT), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"--cluster {address}: no Dask scheduler answers there ({type(exc).__name__}); start one with 'dask scheduler'") from None
     if workers is None:
         workers = wp.get_cuda_device_count() if device.startswith("cuda") else (os.cpu_count() or 1)
     if workers < 1:
         raise ConfigError(f"--workers {workers}: a local cluster needs at least one worker")
-    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
     try:
         return distributed.Client(cluster), cluster
     except Exception:
@@ -136,7 +135,7 @@ def run_cluster(cfg: Config, out_dir, address: str | None = None, workers: int |
         size = len(client.scheduler_info()["workers"]) or 1
         parts = split_worlds(cfg, size)
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.toml", config_header(None) + config_mod.dumps(cfg))
+        atomic_write_text(out / "config.toml", config_mod.dumps(cfg))  # the first part's, resolved, once gathered
         gpus = wp.get_cuda_device_count() if device.startswith("cuda") and address is None else 0
         futures = []
         for p, (part_cfg, _) in enumerate(parts):
@@ -174,10 +173,7 @@ def _gather(cfg: Config, out: Path, parts: list, results: list) -> EnsembleResul
                 raise GranwarpError(f"{target} exists already: gather the parts into a new --out folder")
             shutil.move(str(source), str(target))
             summaries[k] = result["world_summaries"][local]
-    groups = {}
-    for k, (_, over) in enumerate(layout):
-        groups.setdefault(tuple(sorted(over.items())), []).append(k)
-    groups = [(dict(key), members) for key, members in groups.items()]
+    groups = world_groups(layout)
     seeds = [seed for seed, _ in layout]
     summary = grouped_summary(summaries, seeds, gathered_figures(results), groups, cfg.ensemble.vary or {})
     write_json(out / "ensemble_summary.json", summary)

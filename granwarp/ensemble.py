@@ -298,17 +298,23 @@ class Ensemble:
         return EnsembleResult(self.out_dir, summary, summaries)
 
     def groups(self) -> list:
-        """``(overrides, world indices)`` per group of worlds: one group of all without
-        ``ensemble.vary``, else one per varied value (in the order of its values)."""
-        groups = {}
-        for k, run in enumerate(self.worlds):
-            groups.setdefault(tuple(sorted(run.overrides.items())), []).append(k)
-        return [(dict(key), members) for key, members in groups.items()]
+        """:func:`world_groups` of this ensemble's worlds."""
+        return world_groups([(run.seed, run.overrides) for run in self.worlds])
 
     def _write_group(self, members: list, suffix: str):
         """The ensemble tables and picture of the worlds ``members``, their names ending in ``suffix``."""
         worlds = [self.worlds[k] for k in members]
         write_group_files(self.out_dir, [run.out_dir for run in worlds], worlds[0].overrides, self.sim.rig.active, suffix)
+
+
+def world_groups(layout: list) -> list:
+    """``(overrides, world indices)`` per group of the worlds ``layout`` (``(seed, overrides)`` each,
+    :func:`granwarp.scene.ensemble_worlds`): one group of all without ``ensemble.vary``, else one per
+    varied value (in the order of its values)."""
+    groups = {}
+    for k, (_, over) in enumerate(layout):
+        groups.setdefault(tuple(sorted(over.items())), []).append(k)
+    return [(dict(key), members) for key, members in groups.items()]
 
 
 def write_group_files(out: Path, world_dirs: list, overrides: dict, plate_run: bool, suffix: str = ""):

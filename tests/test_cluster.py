@@ -88,7 +88,7 @@ def test_cluster_joins_a_running_scheduler(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = _config(tmp_path, ["ensemble.count=2", "simulation.seed=7"])
     gw.Ensemble(cfg, out_dir=tmp_path / "one").run()
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         result = gw.run_cluster(cfg, tmp_path / "two", address=cluster.scheduler_address)
     assert result.summary["parts"] == 2
     for name in ("world_000/history.csv", "world_001/history.csv", "ensemble.csv"):
