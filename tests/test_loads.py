@@ -12,6 +12,7 @@ from granwarp.kernels.loads import (
     BOUND_COUNTS,
     LoadSums,
     add_block_load,
+    add_world_energy,
     fixed_units,
     launch_read_loads,
     launch_reset_loads,
@@ -36,6 +37,34 @@ def _add_terms_kernel(sums: LoadSums, order: wp.array(dtype=wp.int32), terms: wp
     t = wp.tid()
     k = order[t]
     add_block_load(sums, 0, 1, terms[k], -terms[k])
+
+
+@wp.kernel
+def _add_energies_kernel(sums: LoadSums, terms: wp.array(dtype=wp.float64)):
+    t = wp.tid()
+    add_world_energy(sums, 0, terms[t], -terms[t])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_small_and_large_energy_terms_keep_their_digits(device):
+    """Check that a step's energy terms from 1e-16 J (a dashpot's work at first touch) to 1e-1 J (a
+    breaking beam), 4096 of them, sum to the float64 sum within 1e-9 of it plus half a fine unit per
+    term, whatever their size: the small ones are not rounded away by the large ones' unit."""
+    model = _model(device)
+    state = model.state()
+    rng = np.random.default_rng(5)
+    terms = 10.0 ** rng.uniform(-16, -1, 4096) * rng.choice([-1.0, 1.0], 4096)
+    for chosen in (terms, terms[np.abs(terms) < 1e-9]):
+        sums = make_load_sums(model)
+        launch_reset_loads(model, state, sums)
+        wp.launch(_add_energies_kernel, dim=len(chosen), inputs=[sums, wp.array(chosen, dtype=wp.float64, device=device)], device=device)
+        before = state.energy_friction.numpy()[0]
+        launch_read_loads(model, state, state, sums)
+        got = state.energy_friction.numpy()[0] - before
+        exact = math.fsum(chosen)
+        unit = sums.units.numpy()[0]["energy"]
+        assert abs(got - exact) <= 1e-9 * float(np.abs(chosen).sum()) + 0.5 * unit * len(chosen)
+        assert abs(got - exact) <= 1e-6 * abs(exact)  # the small terms alone too: not lost to the unit
 
 
 @pytest.mark.parametrize("device", DEVICES)
