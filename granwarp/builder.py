@@ -611,7 +611,7 @@ def critical_time_step(model, grains=None) -> float:
     face_max = np.max([geometry.triangle_area(verts[:, a], verts[:, b], verts[:, c]) for a, b, c in faces], axis=0)
     r = np.linalg.norm(verts, axis=2).max(axis=1)
     i_min = np.linalg.eigvalsh(inertia)[:, 0]
-    kn = float(np.max(model.host.get("world_contact_normal_stiffness", [model.contact_normal_stiffness])))
+    kn = float(np.max(model.host["world_contact_normal_stiffness"]))
     if model.wall_count:
         kn = max(kn, float(np.max(model.wall_stiffness.numpy())))
     if model.contact_law == CONTACT_LAWS.index("overlap_volume"):

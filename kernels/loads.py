@@ -106,17 +106,15 @@ def fixed_units(model) -> list:
     h = model.host
     verts = np.asarray(h["block_rest_vertices"], dtype=np.float64).reshape(-1, 4, 3)
     radius = np.linalg.norm(verts, axis=2).max(axis=1)
-    kn = model.world_contact_normal_stiffness.numpy().astype(np.float64)
+    kn = h["world_contact_normal_stiffness"]
     wall_kn = model.wall_stiffness.numpy().astype(np.float64).reshape(model.world_count, -1) if model.wall_count else np.zeros((model.world_count, 0))
     e_beam = np.zeros(0)
     if model.beam_count:
         e_beam = model.beam_axial_stiffness.numpy().astype(np.float64) * h["beam_rest_length"] / h["beam_area"]
     mass = np.asarray(h["block_mass"], dtype=np.float64) * float(model.mass_scaling)
     diameter = np.asarray(h["grain_diameter"], dtype=np.float64)
-    one = np.array([0, model.block_count])
-    starts = (h.get("world_block_start", one), h.get("world_beam_start", np.array([0, model.beam_count])),
-              h.get("world_grain_start", np.array([0, model.grain_count])))
-    bounds = zip(starts[0][:-1], starts[0][1:], starts[1][:-1], starts[1][1:], starts[2][:-1], starts[2][1:])
+    blocks, beams, grains = h["world_block_start"], h["world_beam_start"], h["world_grain_start"]
+    bounds = zip(blocks[:-1], blocks[1:], beams[:-1], beams[1:], grains[:-1], grains[1:])
     return [
         _world_units(radius[b0:b1], e_beam[e0:e1], mass[b0:b1], diameter[g0:g1], max([kn[w], *wall_kn[w]]))
         for w, (b0, b1, e0, e1, g0, g1) in enumerate(bounds)
