@@ -230,10 +230,10 @@ def timed_pass(sim, steps: int):
     fragments = sim.solver.fragments
     orig_update = fragments.update
 
-    def update(model, state, label):
+    def update(model, state, index):
         wp.synchronize_device(dev)
         t0 = time.perf_counter()
-        orig_update(model, state, label)
+        orig_update(model, state, index)
         wp.synchronize_device(dev)
         per_kernel["fragment_motion"] += time.perf_counter() - t0
         launches["fragment_motion"] += 1

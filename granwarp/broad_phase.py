@@ -21,6 +21,7 @@ import warp as wp
 
 from .errors import ConfigError, GranwarpError
 from .kernels import broad_phase as kbp
+from .kernels.fragment_motion import FragmentIndex
 
 #: per-axis cap on the hash-grid dimensions (2M cells in all at most); the grid wraps beyond it
 MAX_GRID_DIM = 128
@@ -177,6 +178,8 @@ class BroadPhase:
         #: fragment label per block at the last build (mode 3), and a flag for its iteration
         self.block_fragment = wp.zeros(max(n, 1), dtype=wp.int32, device=dev)
         self._label_changed = wp.zeros(1, dtype=wp.int32, device=dev)
+        #: the fragments of ``block_fragment`` numbered 0..F-1 (mode 3; renumbered at every build)
+        self.fragment_index = FragmentIndex(model, self.block_fragment)
         #: number of candidate pairs of the last build (host int)
         self.total = 0
         #: number of builds so far, and how many times the capacity was grown (arrays reallocated)
@@ -203,6 +206,8 @@ class BroadPhase:
         self.watch.zero_()
         if self.exclude_vertex_neighbours == 3:
             kbp.launch_fragment_labels(model, intact, self.block_fragment, self._label_changed)
+            # the count pass and the scan below overwrite both scratch arrays (and _count_ext[N] is 0)
+            self.fragment_index.number(model, scratch=(self._count_ext, self.candidate_start))
         self.counters.zero_()
         self._launch(intact, kbp.COUNT_PASS)
         wp.utils.array_scan(self._count_ext, self.candidate_start, inclusive=False)

@@ -310,6 +310,7 @@ def load_checkpoint(path, sim, data=None):
         broad.total = int(_need(data, path, "broad/total"))
         broad.build_count = int(_need(data, path, "broad/build_count"))
         broad.grow_count = int(_need(data, path, "broad/grow_count"))
+        broad.fragment_index.number(sim.model)
         contacts._built = True
     sim.set_extra_state(extra)
     return data

@@ -108,8 +108,8 @@ class Contacts:
 
     @property
     def layout_version(self) -> int:
-        """Changes whenever the candidate arrays were reallocated (the capacity grew)."""
-        return self.broad.grow_count
+        """Changes whenever the candidate arrays or the fragment arrays were reallocated (a capacity grew)."""
+        return self.broad.grow_count + self.broad.fragment_index.version
 
     def collide_and_apply(self, model, state_in, state_out, dt: float, fragments, sums):
         """Contact loads of all candidate pairs, the friction, dashpot and the work left by opened

@@ -221,6 +221,7 @@ class Simulation:
         if self._use_graph and steps >= self.graph_steps:
             key = self.contacts.layout_version if self.contacts is not None else 0
             if self._graph is None or self._graph_key != key:
+                self.solver.prepare(self.contacts)
                 with wp.ScopedCapture(device=self.model.device) as capture:
                     for _ in range(self.graph_steps):
                         self.solver.step(self.state, self.state, self.control, self.contacts, self.dt)

@@ -14,7 +14,7 @@ import warp as wp
 
 from .fpu import flush_subnormals
 from .kernels.beam import launch_beam_forces
-from .kernels.fragment_motion import FragmentMotion
+from .kernels.fragment_motion import FragmentIndex, FragmentMotion
 from .kernels.integrate import launch_integrate
 from .kernels.loads import launch_read_loads, launch_reset_loads, make_load_sums
 from .kernels.plate import launch_plate_monitor
@@ -32,6 +32,19 @@ class Solver:
         self.sums = make_load_sums(model)
         #: rigid-body motion of every fragment, recomputed at the start of each step
         self.fragments = FragmentMotion(model, self.sums)
+        #: the grains as the fragments, for steps without block contact (one host read here)
+        self.grain_fragments = FragmentIndex(model, model.block_grain_root)
+        self.grain_fragments.number(model)
+
+    def fragment_index(self, contacts):
+        """The :class:`granwarp.kernels.fragment_motion.FragmentIndex` a step with ``contacts`` uses:
+        the broad phase's (renumbered at each rebuild), else the grains."""
+        return contacts.broad.fragment_index if contacts is not None else self.grain_fragments
+
+    def prepare(self, contacts):
+        """Size the per-fragment arrays for the fragments of ``contacts`` (no-op when they fit): call
+        it before capturing steps, so that the capture allocates nothing."""
+        self.fragments.fit(self.model, self.fragment_index(contacts).capacity)
 
     def step(self, state_in, state_out, control, contacts, dt: float):
         """Advance ``state_in`` by ``dt`` seconds into ``state_out`` (may be the same object).
@@ -63,9 +76,8 @@ class Solver:
                 wp.copy(getattr(state_out, name), getattr(state_in, name))
         sums = self.sums
         launch_reset_loads(model, state_in, sums)
-        # fragments: the broad phase's labels (relabelled at each rebuild), else the grains
-        label = contacts.broad.block_fragment if contacts is not None else model.block_grain_root
-        self.fragments.update(model, state_in, label)
+        # fragments: the broad phase's (renumbered at each rebuild), else the grains
+        self.fragments.update(model, state_in, self.fragment_index(contacts))
         launch_beam_forces(model, state_in, state_out, sums, dt)
         launch_wall_contact(model, state_in, state_out, control, dt, self.fragments, sums)
         if contacts is not None:

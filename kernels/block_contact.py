@@ -132,7 +132,7 @@ def contact_filter_kernel(
     slot; the slots that may touch are appended to ``active_slot`` for the full common plane. Keeps
     the expensive pass dense, so no GPU warp waits on one thread's 44-axis search. Also sums the
     stored spring energy of each fragment's contacts with other fragments into
-    ``frag_contact_energy`` (indexed by the fragment label, zeroed by the caller; counts of
+    ``frag_contact_energy`` (indexed by the fragment number, zeroed by the caller; counts of
     its world's energy units, fine and coarse). ``contact_law``:
     ``Model.contact_law`` (what an opened slot's ``work`` holds)."""
     s = wp.tid()
@@ -510,7 +510,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, su
             state_in.world_active,
             state_in.block_displacement,
             state_in.block_orientation,
-            fragments.label,
+            fragments.block_fragment,
         ],
         outputs=[history, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, sums],
         device=model.device,
@@ -538,7 +538,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, su
             state_in.block_velocity,
             state_in.block_angular_velocity,
             history,
-            fragments.label,
+            fragments.block_fragment,
             fragments.mass,
             fragments.center,
             fragments.velocity,

@@ -1,9 +1,11 @@
 """Rigid-body motion of every fragment, for the contact dashpot (recomputed at the start of each step).
 
-A fragment is a set of blocks connected by intact beams; its label is its smallest block index
-(:func:`granwarp.kernels.broad_phase.launch_fragment_labels`, relabelled at every rebuild of the
-candidate list; without block contact the grains, ``Model.block_grain_root``). Per fragment ``f``
-(arrays indexed by the label, so of size N; only the roots are filled):
+A fragment is a set of blocks connected by intact beams; its label is its smallest block index, its
+root (:func:`granwarp.kernels.broad_phase.launch_fragment_labels`, relabelled at every rebuild of the
+candidate list; without block contact the grains, ``Model.block_grain_root``). A
+:class:`FragmentIndex` numbers the fragments 0..F-1 in the order of their roots (a scan of the root
+flags), so that the per-fragment arrays hold F entries, not N: one per grain while the bed is
+intact (their capacity grows by 1.5x when fragments no longer fit). Per fragment ``f``:
 
 - ``mass`` (kg, inertial: with mass scaling), ``center`` (m, world centre of mass),
   ``velocity`` (m/s, of the centre), ``angular_velocity`` (rad/s, from the total angular momentum
@@ -23,15 +25,16 @@ step, while the fragment's velocity moves by only ``c dt / M`` per step.
 
 Moments are taken about the fragment's root block (offsets of a few block sizes, exact in float32)
 and shifted to the centre of mass; two launches, one atomic pass over the blocks (16 int64 adds
-each) and one pass over the roots. The sums are fixed point (:mod:`granwarp.kernels.loads`: the
+each) and one pass over the fragments. The sums are fixed point (:mod:`granwarp.kernels.loads`: the
 same bits whatever the order of the blocks; units from the model's total mass, twice its largest
 grain and a speed bound of 10^4 m/s): mass, first moment, momentum, angular momentum and the six
-entries of the inertia about the root (128 B per block), and the roots' pass turns each root's
-sums into its outputs. The update clears the sums first (memsets). No allocation, no host read:
-capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its arguments in
+entries of the inertia about the root (128 B per fragment), and the fragments' pass turns each
+fragment's sums into its outputs. The update clears the sums first (memsets). No allocation (once
+:meth:`FragmentMotion.fit` has sized the arrays for the index's capacity), no host read: capturable. The launches are recorded once per set of arrays (``wp.launch`` packs its arguments in
 Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 """
 
+import numpy as np
 import warp as wp
 
 from .loads import FixedUnits, from_fixed3, from_fixed_energy, to_fixed, to_fixed3, to_fixed_energy, vec2l, vec3l, vec6l
@@ -67,10 +70,12 @@ def fragment_accumulate_kernel(
     block_rest_position: wp.array(dtype=wp.vec3),
     block_inv_mass: wp.array(dtype=float),
     block_inv_inertia: wp.array(dtype=wp.mat33),
-    block_fragment: wp.array(dtype=wp.int32),
     block_world: wp.array(dtype=wp.int32),
     wall_count: int,
     world_units: wp.array(dtype=FixedUnits),
+    # fragments
+    block_label: wp.array(dtype=wp.int32),
+    block_fragment: wp.array(dtype=wp.int32),
     # state in
     block_displacement: wp.array(dtype=wp.vec3),
     block_orientation: wp.array(dtype=wp.quat),
@@ -88,13 +93,14 @@ def fragment_accumulate_kernel(
     overflow: wp.array(dtype=wp.int32),
 ):
     """Sum each block's mass, first moment, momentum, angular momentum and inertia about its
-    fragment's root block into the root's slot, and the elastic energy of its wall contacts."""
+    fragment's root block into its fragment's slot, and the elastic energy of its wall contacts."""
     i = wp.tid()
+    root = block_label[i]
     f = block_fragment[i]
     w = block_world[i]
     units = world_units[w]
     # offset from the root, from the small displacements first (float32 digits)
-    r = (block_rest_position[i] - block_rest_position[f]) + (block_displacement[i] - block_displacement[f])
+    r = (block_rest_position[i] - block_rest_position[root]) + (block_displacement[i] - block_displacement[root])
     m = 1.0 / block_inv_mass[i]
     v = block_velocity[i]
     q = block_orientation[i]
@@ -125,10 +131,11 @@ def from_fixed(x: wp.int64, unit: wp.float64) -> float:
 @wp.kernel
 def fragment_finalize_kernel(
     block_rest_position: wp.array(dtype=wp.vec3),
-    block_fragment: wp.array(dtype=wp.int32),
     block_world: wp.array(dtype=wp.int32),
     wall_count: int,
     world_units: wp.array(dtype=FixedUnits),
+    fragment_root: wp.array(dtype=wp.int32),
+    fragment_count: wp.array(dtype=wp.int32),
     block_displacement: wp.array(dtype=wp.vec3),
     # sums in
     mass_sum: wp.array(dtype=wp.int64),
@@ -146,12 +153,14 @@ def fragment_finalize_kernel(
     wall_energy: wp.array(dtype=float),
 ):
     """Mass, centre, velocity, angular velocity, world inverse inertia and wall-contact energies of
-    each fragment (root threads), from the sums of :func:`fragment_accumulate_kernel`: mass, first
-    moment about the root, momentum, angular momentum and inertia about the root."""
+    each fragment (one thread per fragment slot, those past ``fragment_count`` idle), from the sums of
+    :func:`fragment_accumulate_kernel`: mass, first moment about the root, momentum, angular momentum
+    and inertia about the root."""
     f = wp.tid()
-    if block_fragment[f] != f:
+    if f >= fragment_count[0]:
         return
-    units = world_units[block_world[f]]
+    root = fragment_root[f]
+    units = world_units[block_world[root]]
     M = from_fixed(mass_sum[f], units.mass)
     d = from_fixed3(moment_sum[f], units.moment) / M
     P = from_fixed3(momentum_sum[f], units.momentum)
@@ -166,7 +175,7 @@ def fragment_finalize_kernel(
     L_center = from_fixed3(angular_momentum_sum[f], units.angular_momentum) - wp.cross(d, P)
     inv = inverse_spd(inertia_center)
     mass[f] = M
-    center[f] = (block_rest_position[f] + block_displacement[f]) + d
+    center[f] = (block_rest_position[root] + block_displacement[root]) + d
     velocity[f] = P / M
     angular_velocity[f] = inv * L_center
     inv_inertia[f] = inv
@@ -175,20 +184,120 @@ def fragment_finalize_kernel(
         wall_energy[f * wall_count + k] = float(from_fixed_energy(e[0], e[1], units))
 
 
-class FragmentMotion:
-    """Preallocated per-fragment arrays (size N, indexed by the fragment label) and their update;
-    ``sums``: the solver's :class:`granwarp.kernels.loads.LoadSums` (its units and overflow flag)."""
+@wp.kernel
+def fragment_flag_kernel(label: wp.array(dtype=wp.int32), flag: wp.array(dtype=wp.int32)):
+    """``flag[i] = 1`` where block ``i`` is its fragment's root (its own label), else 0."""
+    i = wp.tid()
+    flag[i] = wp.where(label[i] == i, 1, 0)
 
-    def __init__(self, model, sums):
+
+@wp.kernel
+def fragment_number_kernel(
+    label: wp.array(dtype=wp.int32),
+    root_start: wp.array(dtype=wp.int32),
+    block_fragment: wp.array(dtype=wp.int32),
+    fragment_count: wp.array(dtype=wp.int32),
+):
+    """``block_fragment[i]``: the number of roots below block ``i``'s root (the exclusive scan of the
+    root flags, read at the root), so that the fragments are numbered 0..F-1 in the order of their
+    roots; ``fragment_count[0] = F``."""
+    i = wp.tid()
+    block_fragment[i] = root_start[label[i]]
+    if i == 0:
+        fragment_count[0] = root_start[label.shape[0]]
+
+
+@wp.kernel
+def fragment_root_kernel(label: wp.array(dtype=wp.int32), block_fragment: wp.array(dtype=wp.int32), fragment_root: wp.array(dtype=wp.int32)):
+    """``fragment_root[f]``: the root block of fragment ``f`` (written by the root itself)."""
+    i = wp.tid()
+    if label[i] == i:
+        fragment_root[block_fragment[i]] = i
+
+
+class FragmentIndex:
+    """The fragments of a labelling, numbered 0..F-1 in the order of their root blocks, so that the
+    per-fragment arrays need F entries, not N (an intact bed has one fragment per grain).
+
+    - ``block_label`` (N,) int32: the root (smallest block index) of each block's fragment: the
+      array given, read at every :meth:`number` (the broad phase's labels, or the model's grain roots);
+    - ``block_fragment`` (N,) int32: the fragment number of each block, 0..F-1;
+    - ``fragment_root`` (capacity,) int32: the root block of fragment ``f < F``;
+    - ``fragment_count`` (1,) int32: F on the device (the per-step kernels read it there, so that a
+      captured step stays valid while the capacity holds);
+    - ``count`` (host int): F at the last :meth:`number`; ``capacity`` (host int): the size of
+      ``fragment_root`` and of the per-fragment arrays of :class:`FragmentMotion`; ``version``
+      (host int): how many times ``capacity`` grew (a captured graph must then be captured again).
+    """
+
+    #: capacity growth factor when the fragments no longer fit
+    GROWTH = 1.5
+
+    def __init__(self, model, block_label):
         n = max(model.block_count, 1)
         dev = model.device
+        self.block_label = block_label
+        self.block_fragment = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.fragment_count = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.count = 0
+        self.capacity = max(int(model.grain_count), 1)
+        self.fragment_root = wp.zeros(self.capacity, dtype=wp.int32, device=dev)
+        self.version = 0
+
+    def number(self, model, scratch=None) -> int:
+        """Number the fragments of ``block_label`` as it stands now; grow the capacity when they do not
+        fit. One host read (the count). ``scratch``: two (N + 1,) int32 arrays whose contents may be
+        overwritten, the first with a 0 at index N that stays 0 (else two are allocated for the call).
+        Returns F."""
+        n = model.block_count
+        if n == 0:
+            self.count = 0
+            return 0
+        if scratch is None:
+            scratch = (wp.zeros(n + 1, dtype=wp.int32, device=model.device), wp.zeros(n + 1, dtype=wp.int32, device=model.device))
+        flag_ext, root_start = scratch
+        wp.launch(fragment_flag_kernel, dim=n, inputs=[self.block_label], outputs=[flag_ext[0:n]], device=model.device)
+        wp.utils.array_scan(flag_ext, root_start, inclusive=False)
+        wp.launch(fragment_number_kernel, dim=n, inputs=[self.block_label, root_start], outputs=[self.block_fragment, self.fragment_count], device=model.device)
+        self.count = int(self.fragment_count.numpy()[0])
+        if self.count > self.capacity:
+            self.capacity = max(int(np.ceil(self.GROWTH * self.capacity)), int(np.ceil(1.25 * self.count)))
+            self.fragment_root = wp.zeros(self.capacity, dtype=wp.int32, device=model.device)
+            self.version += 1
+        wp.launch(fragment_root_kernel, dim=n, inputs=[self.block_label, self.block_fragment], outputs=[self.fragment_root], device=model.device)
+        return self.count
+
+
+class FragmentMotion:
+    """Preallocated per-fragment arrays (indexed by the fragment number of a :class:`FragmentIndex`,
+    sized by its capacity) and their update; ``sums``: the solver's
+    :class:`granwarp.kernels.loads.LoadSums` (its units and overflow flag)."""
+
+    def __init__(self, model, sums):
         self.sums = sums
+        self.capacity = 0
+        #: fragment number of every block at the last update (``FragmentIndex.block_fragment``)
+        self.block_fragment = None
+        self.fit(model, max(int(model.grain_count), 1))
+        # recorded launches for one (state, index, capacity): State never reallocates its arrays
+        self._key = None
+        self._launches = ()
+
+    def fit(self, model, capacity: int):
+        """Allocate the arrays for ``capacity`` fragments unless they have that size already (then a
+        no-op: call it before capturing a step, so that nothing is allocated in the capture)."""
+        capacity = max(int(capacity), 1)
+        if capacity == self.capacity:
+            return
+        self.capacity = capacity
+        n, dev = capacity, model.device
+        walls = max(n * model.world_wall_count, 1)
         self.mass = wp.zeros(n, dtype=float, device=dev)
         self.center = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.angular_velocity = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.inv_inertia = wp.zeros(n, dtype=wp.mat33, device=dev)
-        self.wall_energy = wp.zeros(max(n * model.world_wall_count, 1), dtype=float, device=dev)
+        self.wall_energy = wp.zeros(walls, dtype=float, device=dev)
         #: fine and coarse counts of the energy units of the block's world (``sums.units``), summed by the block contact's filter pass
         self.contact_energy = wp.zeros(n, dtype=vec2l, device=dev)
         # the fixed-point sums of the accumulate pass
@@ -197,29 +306,28 @@ class FragmentMotion:
         self.momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
         self.angular_momentum_sum = wp.zeros(n, dtype=vec3l, device=dev)
         self.inertia_sum = wp.zeros(n, dtype=vec6l, device=dev)
-        self.wall_energy_sum = wp.zeros(max(n * model.world_wall_count, 1), dtype=vec2l, device=dev)
-        #: labels of the last update (the broad phase's array, or the model's grain roots)
-        self.label = model.block_grain_root
-        # recorded launches for one (state, label) pair: State never reallocates its arrays
+        self.wall_energy_sum = wp.zeros(walls, dtype=vec2l, device=dev)
         self._key = None
-        self._launches = ()
 
-    def update(self, model, state, label):
-        """Fill every array from ``state`` with the fragment labels ``label`` (N,) int32."""
-        self.label = label
+    def update(self, model, state, index):
+        """Fill every array from ``state`` for the fragments of ``index`` (a :class:`FragmentIndex`,
+        numbered)."""
+        self.block_fragment = index.block_fragment
         if model.block_count == 0:
             return
+        self.fit(model, index.capacity)
         # the sums accumulate in the outputs (see the module docstring)
         for a in (self.mass_sum, self.moment_sum, self.momentum_sum, self.angular_momentum_sum, self.inertia_sum, self.wall_energy_sum, self.contact_energy):
             a.zero_()
-        # the recorded launches hold this state's and labels' arrays (kept alive by the reference)
-        if self._key is None or self._key[0] is not state or self._key[1] is not label:
-            self._launches = self._record(model, state, label)
-            self._key = (state, label)
+        # the recorded launches hold these arrays (kept alive by the reference)
+        key = (state, index, index.version, self.capacity)
+        if self._key is None or self._key[0] is not state or self._key[1] is not index or self._key[2:] != key[2:]:
+            self._launches = self._record(model, state, index)
+            self._key = key
         for cmd in self._launches:
             cmd.launch()
 
-    def _record(self, model, state, label):
+    def _record(self, model, state, index):
         accumulate = wp.launch(
             fragment_accumulate_kernel,
             dim=model.block_count,
@@ -227,10 +335,11 @@ class FragmentMotion:
                 model.block_rest_position,
                 model.block_inv_mass,
                 model.block_inv_inertia,
-                label,
                 model.block_world,
                 model.world_wall_count,
                 self.sums.units,
+                index.block_label,
+                index.block_fragment,
                 state.block_displacement,
                 state.block_orientation,
                 state.block_velocity,
@@ -244,8 +353,8 @@ class FragmentMotion:
         )
         finalize = wp.launch(
             fragment_finalize_kernel,
-            dim=model.block_count,
-            inputs=[model.block_rest_position, label, model.block_world, model.world_wall_count, self.sums.units, state.block_displacement, *self._sums()],
+            dim=self.capacity,
+            inputs=[model.block_rest_position, model.block_world, model.world_wall_count, self.sums.units, index.fragment_root, index.fragment_count, state.block_displacement, *self._sums()],
             outputs=[self.mass, self.center, self.velocity, self.angular_velocity, self.inv_inertia, self.wall_energy],
             device=model.device,
             record_cmd=True,

@@ -371,7 +371,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums
             state_in.wall_tangential,
             state_in.wall_contact_work,
             state_in.wall_normal_spring,
-            fragments.label,
+            fragments.block_fragment,
             fragments.mass,
             fragments.center,
             fragments.velocity,

@@ -6,7 +6,7 @@ import warp as wp
 from helpers import DEVICES, quat_axis_angle
 
 from granwarp.builder import Material, ModelBuilder
-from granwarp.kernels.fragment_motion import FragmentMotion
+from granwarp.kernels.fragment_motion import FragmentIndex, FragmentMotion
 from granwarp.kernels.loads import make_load_sums
 from granwarp.mesh import instance_grains, mesh_sphere, quat_to_matrix
 
@@ -67,17 +67,64 @@ def test_fragment_motion_matches_the_rigid_body_sums(device, size, scaling):
     label = np.empty(n, dtype=np.int32)
     for p in range(4):
         label[part == p] = np.flatnonzero(part == p).min()
-    label_wp = wp.array(label, dtype=wp.int32, device=device)
+    index = FragmentIndex(model, wp.array(label, dtype=wp.int32, device=device))
+    assert index.number(model) == 4
     fm = FragmentMotion(model, make_load_sums(model))
     expect = oracle(model, state, label)
     assert len(expect) == 4
     for _ in range(2):
-        fm.update(model, state, label_wp)
+        fm.update(model, state, index)
         got = [a.numpy() for a in (fm.mass, fm.center, fm.velocity, fm.angular_velocity, fm.inv_inertia)]
-        for f, (M, c, V, w, inv) in expect.items():
+        # fragments are numbered in the order of their roots
+        for f, (M, c, V, w, inv) in zip(range(4), (expect[r] for r in sorted(expect))):
             # float32 sums over ~100 blocks: 1e-5 relative; the centre to 1e-6 of the grain size
             np.testing.assert_allclose(got[0][f], M, rtol=1e-5)
             np.testing.assert_allclose(got[1][f], c, atol=2e-8 * size)
             np.testing.assert_allclose(got[2][f], V, atol=1e-5)
             np.testing.assert_allclose(got[3][f], w, rtol=1e-3, atol=1e-3 * np.linalg.norm(w))
             np.testing.assert_allclose(got[4][f], inv, rtol=1e-3, atol=1e-3 * np.abs(inv).max())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("device", DEVICES)
+def test_fragments_are_numbered_in_root_order_and_the_capacity_grows(device, seed):
+    """Check that the fragment numbers of random labellings (two grains, a random share of their beams
+    broken) are the ranks of the roots, that each fragment's root is its smallest block, that the
+    capacity grows (and the version with it) exactly when the fragments no longer fit, and that the
+    fragment motion follows the new capacity."""
+    from granwarp.fragments import fragment_labels
+    from granwarp.kernels.broad_phase import launch_fragment_labels
+
+    template = mesh_sphere(0.02, 0.008)
+    points, tets, grain = instance_grains(template, np.array([[0.0, 0.0, 0.03], [0.05, 0.0, 0.03]]), [1.0, 1.0], [[0, 0, 0, 1.0]] * 2)
+    b = ModelBuilder(Material())
+    b.add_grains(points, tets, grain)
+    model = b.finalize(device)
+    state = model.state()
+    rng = np.random.default_rng(seed)
+    label = wp.zeros(model.block_count, dtype=wp.int32, device=device)
+    changed = wp.zeros(1, dtype=wp.int32, device=device)
+    index = FragmentIndex(model, label)
+    fm = FragmentMotion(model, make_load_sums(model))
+    assert index.capacity == fm.capacity == model.grain_count == 2
+    for share in (0.0, 0.3, 0.9, 1.0):
+        intact = (rng.random(model.beam_count) >= share).astype(np.int32)
+        launch_fragment_labels(model, wp.array(intact, dtype=wp.int32, device=device), label, changed)
+        capacity, version = index.capacity, index.version
+        count = index.number(model)
+        # the host oracle numbers the components by their smallest block too
+        number = fragment_labels(model.block_count, model.host["beam_blocks"], intact)
+        roots = np.full(number.max() + 1, model.block_count)
+        np.minimum.at(roots, number, np.arange(model.block_count))
+        assert count == len(roots)
+        np.testing.assert_array_equal(label.numpy(), roots[number])
+        np.testing.assert_array_equal(index.block_fragment.numpy(), number)
+        np.testing.assert_array_equal(index.fragment_root.numpy()[:count], roots)
+        assert (index.version == version + 1) == (count > capacity)
+        assert index.capacity >= count and (index.capacity == capacity or count > capacity)
+        fm.update(model, state, index)
+        assert fm.capacity == index.capacity and len(fm.mass) == index.capacity
+        # every fragment has its blocks' mass; the slots past the count stay empty
+        mass = np.bincount(index.block_fragment.numpy(), weights=model.host["block_mass"] * model.mass_scaling, minlength=index.capacity)
+        np.testing.assert_allclose(fm.mass.numpy(), mass, rtol=1e-5)
+    assert index.count == model.block_count
