@@ -145,12 +145,14 @@ def _arrays_of(obj):
 
 
 def held_array_bytes(sim) -> int:
-    """Bytes of every Warp array held by the model, state, backup state, control, fragment motion,
-    contacts and broad phase of ``sim`` (views counted once: the union of the address ranges). The broad
-    phase's hash grid and Warp's own scratch are native allocations, not counted."""
-    owners = [sim.model, sim.state, sim._backup, sim.control, sim, sim.solver.fragments]
+    """Bytes of every Warp array held by the model, state, backup state, control, fragment motion and
+    numbering, the solver's fixed-point sums, contacts and broad phase of ``sim`` (views counted once:
+    the union of the address ranges). The broad phase's hash grid and Warp's own scratch are native
+    allocations, not counted."""
+    solver = sim.solver
+    owners = [sim.model, sim.state, sim._backup, sim.control, sim, solver.fragments, solver.sums, solver.grain_fragments]
     if sim.contacts is not None:
-        owners += [sim.contacts, sim.contacts.broad]
+        owners += [sim.contacts, sim.contacts.broad, sim.contacts.broad.fragment_index]
     spans = sorted({(a.ptr, a.ptr + a.capacity) for o in owners for a in _arrays_of(o) if a.ptr})
     total, end = 0, 0
     for lo, hi in spans:
