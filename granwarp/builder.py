@@ -11,13 +11,14 @@ import warp as wp
 
 from . import geometry
 from .errors import ConfigError, GranwarpError
+from .kernels.wall_contact import MAX_WORLD_WALLS, WALL_SLOTS
 from .material import CONTACT_LAWS, Material, restitution_damping_factor
 from .mesh import matrix_to_quat
 from .model import Model
 from .packing import box_walls
 
-#: walls of one world at most: ``State.block_wall_mask`` keeps one bit per wall of the block's world in an int32
-MAX_WALLS = 31
+#: walls of one world at most: a pair slot of ``State.block_wall_slots`` holds the wall's index + 1 in 8 bits
+MAX_WALLS = MAX_WORLD_WALLS
 
 #: second word of the Weibull strengths' seed (``[strength_seed, WEIBULL_STREAM]``): a stream of its
 #: own, apart from the orientations and the packing drawn from the same ``simulation.seed``
@@ -402,6 +403,7 @@ class ModelBuilder:
             raise ConfigError("every world needs the same walls: one has a plate where another has none, or elsewhere")
         model.world_count = worlds["count"]
         model.world_wall_count = per_world
+        model.wall_slot_count = min(per_world, WALL_SLOTS)
         model.plate_wall = plates[0]
         model.base_wall = bases[0]
         model.block_world = arr(worlds["block_world"], wp.int32)

@@ -52,12 +52,13 @@ import warp as wp
 
 from .config import dumps, validate
 from .errors import ConfigError, GranwarpError
+from .kernels.wall_contact import SLOT_BITS, WALL_SLOTS
 from .output import atomic_write_bytes, atomic_write_text
 from .version import __version__
 
 FORMAT = "granwarp-checkpoint"
 #: bump when the keys or their meaning change; older or newer files are refused
-FORMAT_VERSION = 6  # 6: beam_damage (the bonds' softening damage; a version-5 file gets 1 - beam_intact); 5: block_wall_mask (the block-wall pairs in contact; a version-4 file gets it derived on reading); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
+FORMAT_VERSION = 7  # 7: block-wall pairs in K slots per block (block_wall_slots; a version-4 to 6 file is converted on reading); 6: beam_damage (the bonds' softening damage; a version-5 file gets 1 - beam_intact); 5: block_wall_mask (the block-wall pairs in contact; a version-4 file gets it derived on reading); 2: compact (CSR) candidate list instead of N x K slots; 3: energy-budget bins and wall work in the state, energy reference in extra; 4: the contact dashpot's normal springs (state wall_normal_spring, contacts/normal_spring)
 CHECKPOINT_NAME = "checkpoint.npz"
 
 #: config keys a resume may change: (section, key), key "*" for the whole section. The run's
@@ -183,6 +184,11 @@ def read_checkpoint(path) -> dict:
         if "state/beam_intact" in data and "state/beam_damage" not in data:
             data = dict(data)
             data["state/beam_damage"] = (1 - np.asarray(data["state/beam_intact"])).astype(np.float32)
+        version = 6
+    if version == 6:
+        # version 6 kept a slot per block and wall: the pairs in contact move into the block's K slots
+        if "state/block_wall_mask" in data:
+            data = _slotted_wall_pairs(path, dict(data))
         version = FORMAT_VERSION
     if version != FORMAT_VERSION:
         raise CheckpointError(
@@ -233,6 +239,37 @@ def _derived_wall_mask(spring, data):
         return np.zeros(n, dtype=np.int32)
     touching = spring.reshape(n, walls, 2)[:, :, 1] > 0.0
     return (touching.astype(np.int64) << np.arange(walls)).sum(axis=1).astype(np.int32)
+
+
+def _slotted_wall_pairs(path, data):
+    """Version-6 block-wall pairs (a slot per block and wall, ``block_wall_mask``) in the K slots per
+    block of version 7 (``block_wall_slots``): each block's pairs in contact, in wall order, take its
+    first slots; a block in contact with more than K walls cannot be converted."""
+    mask = np.asarray(data.pop("state/block_wall_mask")).astype(np.int64)
+    n = len(mask)
+    names = ("state/wall_tangential", "state/wall_normal_spring", "state/wall_contact_work")
+    old = [np.asarray(data[k]) for k in names]
+    walls = len(old[0]) // n if n else 0
+    slots = min(walls, WALL_SLOTS)
+    touching = (mask[:, None] >> np.arange(walls)) & 1 != 0 if walls else np.zeros((n, 0), bool)
+    block, wall = np.nonzero(touching)
+    rank = np.arange(len(block)) - np.searchsorted(block, block)
+    if len(rank) and rank.max() >= slots:
+        raise CheckpointError(
+            f"checkpoint {path}: a block touches {int(rank.max()) + 1} walls at once, more than the "
+            f"{slots} pair slots per block this granwarp keeps; resume it with the granwarp that wrote it"
+        )
+    packed = np.zeros(n, dtype=np.int64)
+    np.add.at(packed, block, (wall + 1) << (SLOT_BITS * rank))
+    data["state/block_wall_slots"] = packed.astype(np.int32)
+    for key, a in zip(names, old):
+        a = a.reshape((n, walls) + a.shape[1:])
+        new = np.zeros((n * slots,) + a.shape[2:], dtype=a.dtype)
+        new[block * slots + rank] = a[block, wall]
+        data[key] = new
+    m = len(np.asarray(data["state/world_active"])) if "state/world_active" in data else 1
+    data.setdefault("state/wall_slot_overflow", np.zeros(m, dtype=np.int32))
+    return data
 
 
 def _need(data, path, key):

@@ -73,6 +73,9 @@ class Model:
         #: realisations in the model (worlds) and the walls of each
         self.world_count = 1
         self.world_wall_count = 0
+        #: block-wall pair slots per block (``K``: the smaller of the walls of a world and
+        #: :data:`granwarp.kernels.wall_contact.WALL_SLOTS`)
+        self.wall_slot_count = 0
         #: normal contact law, index in granwarp.material.CONTACT_LAWS (0: common plane)
         self.contact_law = 0
         #: wall index of the pressure plate (-1: none) and of the base it presses against (-1: none)
@@ -131,15 +134,21 @@ class State:
       - ``wall_position`` (W,) vec3d m: a point of each wall plane (the plate moves), in float64
         so that a plate advanced by ``v dt`` for 10^6 steps does not drift by float32 rounding.
       - ``wall_force`` (W,) vec3 N: force the blocks exert on each wall in this step.
-      - ``block_wall_mask`` (N,) int32: bit ``k`` set while block ``i`` is in contact with wall ``k`` of its world
-        (its pair slots hold a history); a pair whose bit is clear has zero slots, so the wall stage
-        and the fragment sums skip the far pairs of a block without touching their slots.
-      - ``wall_tangential`` (N W/M,) vec3 m: tangential spring history of each block-wall pair (block
-        ``i`` and wall ``k`` of its world in slot ``i W/M + k``).
-      - ``wall_normal_spring`` (N W/M,) vec2 (J, m): energy stored in the normal spring of each
+      - ``block_wall_slots`` (N,) int32: the walls of block ``i``'s ``K = Model.wall_slot_count`` pair
+        slots, 8 bits each (slot ``s`` in bits ``8 s`` to ``8 s + 7``: the index of the wall in the
+        block's world + 1, 0 for a free slot). A pair takes a free slot when it closes and gives it
+        back when it opens, so a block keeps history for at most ``K`` walls at once (three: a
+        box's corner); the wall stage and the fragment sums read only the slots in use.
+      - ``wall_tangential`` (N K,) vec3 m: tangential spring history of each block-wall pair (block
+        ``i``'s slot ``s`` at ``i K + s``).
+      - ``wall_normal_spring`` (N K,) vec2 (J, m): energy stored in the normal spring of each
         block-wall pair (the spring's work since the pair touched, ``sum kn A (d^2 - d_prev^2) / 2``;
         under the overlap-volume law the potential ``kn V^2 / (2 A_ref)``) and its overlap at the
         last step (``V / A_ref`` under that law); sizes the contact dashpot.
+      - ``wall_slot_overflow`` (M,) int32, per world: block-wall contacts (summed over the steps) that
+        found all ``K`` slots of their block taken; such a contact acts for its step without a
+        tangential spring and loses its spring's work at once (booked as contact loss). 0 in a box
+        unless a block touches four of its walls at once.
       - ``measure_force`` (P,) N: wall-normal force inside each measuring circle in this step.
       - ``world_active`` (M,) int32: 1 while the world steps, 0 once it has stopped (its plate load
         reached ``model.plate_stop_force``, or its step limit :attr:`Control.world_step_limit`): a
@@ -159,7 +168,7 @@ class State:
         block), ``block_energy_contact_loss`` (N,) the work left in the springs of contacts that
         opened (the contact law is not conservative: positive when it kept energy, negative when it
         gave back more than it took), booked the same way.
-      - ``wall_contact_work`` (N W/M,) float64 J: work done on the springs (normal and tangential, the
+      - ``wall_contact_work`` (N K,) float64 J: work done on the springs (normal and tangential, the
         friction share taken out) of each block-wall contact since it closed: the energy it holds.
         (The block pairs keep theirs in :attr:`granwarp.contacts.Contacts.work`.)
       - ``wall_work`` (W,) float64 J: work of each wall on the blocks (``-wall_force . v_wall dt``).
@@ -186,9 +195,10 @@ class State:
         wall_point = model.host.get("wall_point", np.zeros((0, 3)))
         self.wall_position = wp.array(np.asarray(wall_point, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=device)
         self.wall_force = wp.zeros(model.wall_count, dtype=wp.vec3, device=device)
-        self.block_wall_mask = wp.zeros(n, dtype=wp.int32, device=device)
-        self.wall_tangential = wp.zeros(n * model.world_wall_count, dtype=wp.vec3, device=device)
-        self.wall_normal_spring = wp.zeros(n * model.world_wall_count, dtype=wp.vec2, device=device)
+        self.block_wall_slots = wp.zeros(n, dtype=wp.int32, device=device)
+        self.wall_tangential = wp.zeros(n * model.wall_slot_count, dtype=wp.vec3, device=device)
+        self.wall_normal_spring = wp.zeros(n * model.wall_slot_count, dtype=wp.vec2, device=device)
+        self.wall_slot_overflow = wp.zeros(model.world_count, dtype=wp.int32, device=device)
         self.measure_force = wp.zeros(model.measure_count, dtype=float, device=device)
         m = model.world_count
         self.world_active = wp.ones(m, dtype=wp.int32, device=device)
@@ -203,7 +213,7 @@ class State:
         self.beam_energy_damping = wp.zeros(model.beam_count, dtype=wp.float64, device=device)
         self.block_energy_dashpot = wp.zeros(n, dtype=wp.float64, device=device)
         self.block_energy_contact_loss = wp.zeros(n, dtype=wp.float64, device=device)
-        self.wall_contact_work = wp.zeros(n * model.world_wall_count, dtype=wp.float64, device=device)
+        self.wall_contact_work = wp.zeros(n * model.wall_slot_count, dtype=wp.float64, device=device)
         self.wall_work = wp.zeros(model.wall_count, dtype=wp.float64, device=device)
 
     #: per-run scalars, energy accumulators and the beams' damage (written only where it grows) that
@@ -223,6 +233,7 @@ class State:
         "block_energy_dashpot",
         "block_energy_contact_loss",
         "wall_work",
+        "wall_slot_overflow",
     )
 
     #: names of the arrays that make up the complete state (checkpoints save exactly these): the
@@ -238,7 +249,7 @@ class State:
         "beam_intact",
         "wall_position",
         "wall_force",
-        "block_wall_mask",
+        "block_wall_slots",
         "wall_tangential",
         "wall_normal_spring",
         "measure_force",

@@ -200,6 +200,8 @@ def run_summary(sim, stop_reason: str) -> dict:
     summary.update(energy_budget(model, state, sim.dt, sim.energy_reference, end))
     summary["stop_reason"] = stop_reason
     summary["max_wall_overlap"] = wall_overlap(model, state)
+    # block-wall contacts that found every pair slot of their block taken (State.wall_slot_overflow)
+    summary["wall_slot_overflow"] = int(state.wall_slot_overflow.numpy().sum())
     if sim.rig.active:
         final = sim.rig.readings(state, 0.0)
         summary.update(

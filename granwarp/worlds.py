@@ -40,13 +40,13 @@ _MEASURE = ("measure_center", "measure_radius")
 #: State arrays by what they are indexed by
 _STATE_BLOCK = (
     "block_displacement", "block_orientation", "block_velocity", "block_angular_velocity", "block_angular_momentum",
-    "block_force", "block_torque", "block_wall_mask", "block_energy_damping", "block_work_damping_reference",
+    "block_force", "block_torque", "block_wall_slots", "block_energy_damping", "block_work_damping_reference",
     "block_energy_dashpot", "block_energy_contact_loss",
 )
 _STATE_BEAM = ("beam_intact", "beam_damage", "beam_energy_damping")
 _STATE_WALL = ("wall_position", "wall_force", "wall_work")
 _STATE_SLOT = ("wall_tangential", "wall_normal_spring", "wall_contact_work")
-_STATE_WORLD = ("world_active", "energy_broken", "energy_friction", "plate_peak_force", "plate_work", "stop_step")
+_STATE_WORLD = ("world_active", "energy_broken", "energy_friction", "plate_peak_force", "plate_work", "stop_step", "wall_slot_overflow")
 #: every State array a world view takes (besides ``step_counter``, shared by all worlds)
 STATE_VIEWED = _STATE_BLOCK + _STATE_BEAM + _STATE_WALL + _STATE_SLOT + _STATE_WORLD + ("measure_force",)
 
@@ -146,10 +146,10 @@ def world_state(model: Model, state: State, w: int) -> State:
     r = world_ranges(model, w)
     (b0, b1), (e0, e1), (k0, k1) = r["block"], r["beam"], r["wall"]
     m0, m1 = r["measure"]
-    walls = model.world_wall_count
+    slots = model.wall_slot_count
     view = State.__new__(State)
     _take_parts(state, view, [(_STATE_BLOCK, b0, b1), (_STATE_BEAM, e0, e1), (_STATE_WALL, k0, k1),
-                              (_STATE_SLOT, b0 * walls, b1 * walls), (_STATE_WORLD, w, w + 1), (("measure_force",), m0, m1)])
+                              (_STATE_SLOT, b0 * slots, b1 * slots), (_STATE_WORLD, w, w + 1), (("measure_force",), m0, m1)])
     view.step_counter = state.step_counter
     return view
 

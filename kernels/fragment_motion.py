@@ -12,7 +12,8 @@ intact (their capacity grows by 1.5x when fragments no longer fit). Per fragment
   about the centre and the fragment's inertia tensor), ``inv_inertia`` (1/(kg m^2), world frame,
   about the centre);
 - ``wall_energy`` (J, F x W): the elastic energy stored in the normal springs of the fragment's
-  contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_normal_spring[.][0]`` over its blocks;
+  contacts with wall ``k`` (slot ``f W + k``): the sum of ``State.wall_normal_spring[.][0]`` over
+  its blocks' pair slots that hold wall ``k``;
 - ``contact_energy`` (F,) vec2l, fine and coarse counts of the energy units of :mod:`granwarp.kernels.loads`: the same
   over its contacts with other fragments (summed by the block contact stage's filter pass,
   :mod:`granwarp.kernels.block_contact`, and read by its second pass).
@@ -38,6 +39,7 @@ import numpy as np
 import warp as wp
 
 from .loads import FixedUnits, from_fixed3, from_fixed_energy, to_fixed, to_fixed3, to_fixed_energy, vec2l, vec3l, vec6l
+from .wall_contact import slot_wall
 
 wp.set_module_options({"enable_backward": False})
 
@@ -72,6 +74,7 @@ def fragment_accumulate_kernel(
     block_inv_inertia: wp.array(dtype=wp.mat33),
     block_world: wp.array(dtype=wp.int32),
     wall_count: int,
+    slot_count: int,
     world_units: wp.array(dtype=FixedUnits),
     # fragments
     block_label: wp.array(dtype=wp.int32),
@@ -81,7 +84,7 @@ def fragment_accumulate_kernel(
     block_orientation: wp.array(dtype=wp.quat),
     block_velocity: wp.array(dtype=wp.vec3),
     block_angular_momentum: wp.array(dtype=wp.vec3),
-    block_wall_mask: wp.array(dtype=wp.int32),
+    block_wall_slots: wp.array(dtype=wp.int32),
     wall_normal_spring: wp.array(dtype=wp.vec2),
     # outputs (all zero on entry): the fixed-point sums
     mass_sum: wp.array(dtype=wp.int64),
@@ -113,11 +116,12 @@ def fragment_accumulate_kernel(
     eye = wp.identity(n=3, dtype=float)
     wp.atomic_add(inertia_sum, f, sym_fixed(inertia_world + m * (wp.dot(r, r) * eye - wp.outer(r, r)), units.inertia_scale, overflow, w))
 
-    mask = block_wall_mask[i]
-    if mask != 0:
-        for k in range(wall_count):
-            if (mask >> k) & 1 != 0:
-                energy = wall_normal_spring[i * wall_count + k][0]
+    slots = block_wall_slots[i]
+    if slots != 0:
+        for s in range(slot_count):
+            k = slot_wall(slots, s)
+            if k >= 0:
+                energy = wall_normal_spring[i * slot_count + s][0]
                 if energy > 0.0:
                     wp.atomic_add(wall_energy_sum, f * wall_count + k, to_fixed_energy(wp.float64(energy), units, overflow, w))
 
@@ -337,6 +341,7 @@ class FragmentMotion:
                 model.block_inv_inertia,
                 model.block_world,
                 model.world_wall_count,
+                model.wall_slot_count,
                 self.sums.units,
                 index.block_label,
                 index.block_fragment,
@@ -344,7 +349,7 @@ class FragmentMotion:
                 state.block_orientation,
                 state.block_velocity,
                 state.block_angular_momentum,
-                state.block_wall_mask,
+                state.block_wall_slots,
                 state.wall_normal_spring,
             ],
             outputs=[*self._sums(), self.sums.overflow],

@@ -124,6 +124,39 @@ def open_volume_pair(
     return left
 
 
+#: block-wall pair slots per block at most (``Model.wall_slot_count`` is the smaller of this and the
+#: walls of a world): a block in a box's corner touches three walls at once; a fourth simultaneous
+#: contact finds no slot and is counted in ``State.wall_slot_overflow``
+WALL_SLOTS = 3
+#: bits per slot in ``State.block_wall_slots`` (the wall's index + 1, 0 for a free slot)
+SLOT_BITS = 8
+#: walls of one world at most (the largest wall index + 1 that a slot field holds)
+MAX_WORLD_WALLS = (1 << SLOT_BITS) - 1
+
+
+@wp.func
+def slot_wall(slots: int, s: int) -> int:
+    """The wall (index in its world) that pair slot ``s`` of a block's ``slots`` holds, -1 if free."""
+    return ((slots >> (SLOT_BITS * s)) & MAX_WORLD_WALLS) - 1
+
+
+@wp.func
+def with_slot_wall(slots: int, s: int, k: int) -> int:
+    """``slots`` with slot ``s`` given to wall ``k`` (``k = -1``: freed)."""
+    shift = SLOT_BITS * s
+    return (slots & ~(MAX_WORLD_WALLS << shift)) | ((k + 1) << shift)
+
+
+@wp.func
+def find_slot(slots: int, k: int, slot_count: int) -> int:
+    """The slot of a block's ``slots`` that holds wall ``k`` (``k = -1``: the first free one), or -1."""
+    found = int(-1)
+    for s in range(slot_count):
+        if found < 0 and slot_wall(slots, s) == k:
+            found = s
+    return found
+
+
 def make_wall_contact_kernel(law: int):
     """The wall stage's kernel of the contact law ``law`` (:data:`COMMON_PLANE` or
     :data:`OVERLAP_VOLUME`, ``Model.contact_law``), a compile-time constant: the common plane's is
@@ -141,6 +174,7 @@ def make_wall_contact_kernel(law: int):
         wall_friction: wp.array(dtype=float),
         wall_stiffness: wp.array(dtype=float),
         wall_count: int,
+        slot_count: int,
         block_world: wp.array(dtype=wp.int32),
         shear_ratio: float,
         damping_ratio: float,
@@ -158,7 +192,7 @@ def make_wall_contact_kernel(law: int):
         block_angular_velocity: wp.array(dtype=wp.vec3),
         wall_position: wp.array(dtype=wp.vec3d),
         wall_velocity: wp.array(dtype=wp.vec3),
-        wall_mask_in: wp.array(dtype=wp.int32),
+        wall_slots_in: wp.array(dtype=wp.int32),
         wall_tangential_in: wp.array(dtype=wp.vec3),
         wall_contact_work_in: wp.array(dtype=wp.float64),
         wall_normal_spring_in: wp.array(dtype=wp.vec2),
@@ -171,46 +205,79 @@ def make_wall_contact_kernel(law: int):
         frag_inv_inertia: wp.array(dtype=wp.mat33),
         frag_wall_energy: wp.array(dtype=float),
         # outputs
-        wall_mask_out: wp.array(dtype=wp.int32),
+        wall_slots_out: wp.array(dtype=wp.int32),
         wall_tangential_out: wp.array(dtype=wp.vec3),
         wall_contact_work_out: wp.array(dtype=wp.float64),
         wall_normal_spring_out: wp.array(dtype=wp.vec2),
+        wall_slot_overflow: wp.array(dtype=wp.int32),
         sums: LoadSums,
     ):
         i = wp.tid()
         world = block_world[i]
         if world_active[world] == 0:  # a stopped world stays as it is
             if in_place == 0:
-                wall_mask_out[i] = wall_mask_in[i]
-                for k in range(wall_count):
-                    slot = i * wall_count + k
+                wall_slots_out[i] = wall_slots_in[i]
+                for s in range(slot_count):
+                    slot = i * slot_count + s
                     wall_tangential_out[slot] = wall_tangential_in[slot]
                     wall_contact_work_out[slot] = wall_contact_work_in[slot]
                     wall_normal_spring_out[slot] = wall_normal_spring_in[slot]
             return
         x = block_rest_position[i] + block_displacement[i]
         radius = block_radius[i]
-        mask_in = wall_mask_in[i]
-        mask = int(0)
+        slots_in = wall_slots_in[i]
+        slots = slots_in
         dashpot = float(0.0)
         left = wp.float64(0.0)
+        # the pairs whose wall is now beyond the block's bounding sphere open (their slots free up
+        # before any new pair of this step takes one)
+        for s in range(slot_count):
+            k = slot_wall(slots, s)
+            if k >= 0:
+                kw = world * wall_count + k
+                if wp.dot(x - wp.vec3(wall_position[kw]), wall_normal[kw]) > radius:
+                    if wp.static(law == COMMON_PLANE):
+                        left += open_pair(1, in_place, i * slot_count + s, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
+                    else:
+                        left += open_volume_pair(
+                            1, in_place, i * slot_count + s, wall_contact_work_in, wall_normal_spring_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out
+                        )
+                    slots = with_slot_wall(slots, s, -1)
         for k in range(wall_count):
-            slot = i * wall_count + k
             kw = world * wall_count + k  # the world's wall k
             n = wall_normal[kw]
             p = wp.vec3(wall_position[kw])
-            had = (mask_in >> k) & 1
             if wp.dot(x - p, n) > radius:
-                left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
                 continue
+            s = find_slot(slots, k, slot_count)
+            had = int(0)
+            if s >= 0:
+                had = 1
+            slot = i * slot_count + s
             if wp.static(law == COMMON_PLANE):
                 q = block_orientation[i]
                 v0, v1, v2, v3 = block_vertices(x, q, block_rest_vertices, i)
                 cp = tet_halfspace_contact(v0, v1, v2, v3, p, n)
                 if cp.depth <= 0.0 or cp.area <= 0.0:
-                    left += open_pair(had, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
+                    if had != 0:
+                        left += open_pair(1, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
+                        slots = with_slot_wall(slots, s, -1)
                     continue
-                mask = mask | (1 << k)
+                # the pair's history (a new pair starts from none), and a slot for it
+                tangential = wp.vec3(0.0)
+                stored = wp.vec2(0.0)
+                work = wp.float64(0.0)
+                if had != 0:
+                    tangential = wall_tangential_in[slot]
+                    stored = wall_normal_spring_in[slot]
+                    work = wall_contact_work_in[slot]
+                else:
+                    s = find_slot(slots, -1, slot_count)
+                    if s >= 0:
+                        slots = with_slot_wall(slots, s, k)
+                        slot = i * slot_count + s
+                    else:
+                        wp.atomic_add(wall_slot_overflow, world, 1)
                 v = block_velocity[i]
                 w = block_angular_velocity[i]
                 f = block_fragment[i]
@@ -223,7 +290,6 @@ def make_wall_contact_kernel(law: int):
                 # the spring's work since it touched (kn A d dd summed as kn A (d^2 - d_prev^2) / 2: exact for a
                 # constant area, no drift in a persistent contact); the fragment's sum is of the last step,
                 # this contact's step is added (a contact's first step then counts its kn A d^2 / 2)
-                stored = wall_normal_spring_in[slot]
                 stored_step = 0.5 * wall_stiffness[kw] * cp.area * (cp.depth * cp.depth - stored[1] * stored[1])
                 energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
@@ -232,7 +298,7 @@ def make_wall_contact_kernel(law: int):
                     cp.depth,
                     cp.area,
                     v_rel,
-                    wall_tangential_in[slot],
+                    tangential,
                     wall_stiffness[kw],
                     shear_ratio * wall_stiffness[kw],
                     c,
@@ -240,14 +306,18 @@ def make_wall_contact_kernel(law: int):
                     wall_friction[kw],
                     dt,
                 )
-                wall_tangential_out[slot] = load.tangential
-                wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
+                if s >= 0:
+                    wall_tangential_out[slot] = load.tangential
+                    wall_normal_spring_out[slot] = wp.vec2(wp.max(stored[0] + stored_step, 0.0), cp.depth)
+                    wall_contact_work_out[slot] = work + wp.float64(load.spring_work)
+                else:
+                    # no slot to keep the spring in: the pair opens again at once, losing its work
+                    left += wp.float64(load.spring_work)
                 add_block_load(sums, world, i, load.force, wp.cross(arm, load.force))
                 add_wall_force(sums, world, kw, -load.force)
                 if load.friction_work > 0.0:
                     add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
                 dashpot += load.dashpot_work
-                wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.spring_work)
                 for m in range(measure_count):
                     if measure_wall[m] == kw:
                         offset = cp.point - measure_center[m]
@@ -261,11 +331,26 @@ def make_wall_contact_kernel(law: int):
                 # d_v the depth of the vertices behind the wall, A_ref the block's mean face area
                 ov = tet_halfspace_overlap(v0, v1, v2, v3, p, n)
                 if ov.volume <= 0.0 or ov.area <= 0.0:
-                    left += open_volume_pair(
-                        had, in_place, slot, wall_contact_work_in, wall_normal_spring_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out
-                    )
+                    if had != 0:
+                        left += open_volume_pair(
+                            1, in_place, slot, wall_contact_work_in, wall_normal_spring_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out
+                        )
+                        slots = with_slot_wall(slots, s, -1)
                     continue
-                mask = mask | (1 << k)
+                tangential = wp.vec3(0.0)
+                stored = wp.vec2(0.0)
+                work = wp.float64(0.0)
+                if had != 0:
+                    tangential = wall_tangential_in[slot]
+                    stored = wall_normal_spring_in[slot]
+                    work = wall_contact_work_in[slot]
+                else:
+                    s = find_slot(slots, -1, slot_count)
+                    if s >= 0:
+                        slots = with_slot_wall(slots, s, k)
+                        slot = i * slot_count + s
+                    else:
+                        wp.atomic_add(wall_slot_overflow, world, 1)
                 law_w = overlap_spring(ov.volume, ov.depth, block_face_area[i])
                 # the vertices' pushes on the tet (N) and their torque about its centroid
                 push, _push_tau_wall, push_tau = depth_wrench(ov, wall_stiffness[kw] * law_w[1], x, x)
@@ -280,7 +365,6 @@ def make_wall_contact_kernel(law: int):
                 spring = wall_stiffness[kw] * law_w[0] * ov.area + wp.dot(push, n)  # both along the wall's normal
                 depth = spring / (wall_stiffness[kw] * ov.area)  # equivalent overlap (m): kn A depth = the spring's normal force
                 potential = wall_stiffness[kw] * law_w[2]
-                stored = wall_normal_spring_in[slot]
                 stored_step = potential - stored[0]
                 energy = wp.max(frag_wall_energy[f * wall_count + k] + stored_step, 0.0)
                 c = energy_dashpot(damping_ratio, spring, v_damp, energy, inv_m, dt)
@@ -289,7 +373,7 @@ def make_wall_contact_kernel(law: int):
                     depth,
                     ov.area,
                     v_rel,
-                    wall_tangential_in[slot],
+                    tangential,
                     wall_stiffness[kw],
                     shear_ratio * wall_stiffness[kw],
                     c,
@@ -302,22 +386,33 @@ def make_wall_contact_kernel(law: int):
                 rest = (load.normal_force - spring) * n + load.tangential_force
                 force = f_e + push + rest
                 tau = tau + push_tau
-                wall_tangential_out[slot] = load.tangential
-                wall_normal_spring_out[slot] = wp.vec2(potential, depth)
+                if s >= 0:
+                    wall_tangential_out[slot] = load.tangential
+                    wall_normal_spring_out[slot] = wp.vec2(potential, depth)
+                    wall_contact_work_out[slot] = work + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
+                else:
+                    # no slot: the potential goes back into the motion with the opening, the tangential work is lost
+                    left += wp.float64(load.tangential_work)
                 add_block_load(sums, world, i, force, tau + wp.cross(arm, rest))
                 add_wall_force(sums, world, kw, -force)
                 if load.friction_work > 0.0:
                     add_world_energy(sums, world, wp.float64(load.friction_work), wp.float64(0.0))
                 dashpot += load.dashpot_work
-                wall_contact_work_out[slot] = wall_contact_work_in[slot] + wp.float64(load.tangential_work) + (wp.float64(potential) - wp.float64(stored[0]))
                 for m in range(measure_count):
                     if measure_wall[m] == kw:
                         offset = ov.point - measure_center[m]
                         offset = offset - wp.dot(offset, n) * n
                         if wp.length(offset) <= measure_radius[m]:
                             add_measure_force(sums, world, m, wp.dot(force, n))
-        if mask != mask_in or in_place == 0:
-            wall_mask_out[i] = mask
+        if in_place == 0:
+            # every slot of the out state is written: the free ones are cleared (they may be stale)
+            for s in range(slot_count):
+                if slot_wall(slots, s) < 0:
+                    wall_tangential_out[i * slot_count + s] = wp.vec3(0.0)
+                    wall_normal_spring_out[i * slot_count + s] = wp.vec2(0.0)
+                    wall_contact_work_out[i * slot_count + s] = wp.float64(0.0)
+        if slots != slots_in or in_place == 0:
+            wall_slots_out[i] = slots
         if dashpot != 0.0 or left != wp.float64(0.0):
             add_block_energy(sums, world, i, wp.float64(dashpot), left)
 
@@ -351,6 +446,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums
             model.wall_friction,
             model.wall_stiffness,
             model.world_wall_count,
+            model.wall_slot_count,
             model.block_world,
             model.contact_shear_stiffness / model.contact_normal_stiffness,
             model.contact_damping_ratio,
@@ -367,7 +463,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums
             state_in.block_angular_velocity,
             state_in.wall_position,
             control.wall_velocity,
-            state_in.block_wall_mask,
+            state_in.block_wall_slots,
             state_in.wall_tangential,
             state_in.wall_contact_work,
             state_in.wall_normal_spring,
@@ -380,10 +476,11 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums
             fragments.wall_energy,
         ],
         outputs=[
-            state_out.block_wall_mask,
+            state_out.block_wall_slots,
             state_out.wall_tangential,
             state_out.wall_contact_work,
             state_out.wall_normal_spring,
+            state_out.wall_slot_overflow,
             sums,
         ],
         device=model.device,

@@ -322,8 +322,8 @@ def test_softening_steps_into_another_state_as_in_place(device):
 
 
 def test_version_5_checkpoint_reads_with_the_damage_of_its_broken_beams(tmp_path):
-    """Check that a format-5 checkpoint (brittle bonds, no beam_damage) reads as format 6 with D = 1
-    on its broken beams and 0 on the others."""
+    """Check that a format-5 checkpoint (brittle bonds, no beam_damage) reads with D = 1 on its broken
+    beams and 0 on the others."""
     path = tmp_path / ck.CHECKPOINT_NAME
     np.savez(
         path, format=np.array(ck.FORMAT), format_version=np.array(5), granwarp_version=np.array(__version__),

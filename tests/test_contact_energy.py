@@ -61,7 +61,7 @@ def floor_impacts(law, count, device, seed=0, dt_safety=0.9):
     for _ in range(2000):
         for _ in range(50):
             solver.step(state, state, control, None, dt)
-        touching = np.bincount(model.host["block_grain"], weights=state.block_wall_mask.numpy() != 0, minlength=count) > 0
+        touching = np.bincount(model.host["block_grain"], weights=state.block_wall_slots.numpy() != 0, minlength=count) > 0
         touched |= touching
         if touched.all() and not touching.any():
             break

@@ -334,10 +334,30 @@ def test_plate_run_resumes_bit_identically(tmp_path, ramp):
         np.testing.assert_array_equal(hb[key], ha[key], err_msg=key)
 
 
-def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
-    """Check that a checkpoint of format version 4 (no block-wall contact mask) resumes to the same
-    run as the current format: the mask is derived from the pairs' overlaps, which version 4 zeroed
-    whenever a pair opened."""
+def _per_wall_pairs(data, walls):
+    """The block-wall pairs of a current checkpoint's ``data`` in the layout of format version 6: a
+    slot per block and wall, and the contact mask (bit k: the pair with wall k is in contact)."""
+    slots = np.asarray(data.pop("state/block_wall_slots")).astype(np.int64)
+    n = len(slots)
+    k_slots = len(data["state/wall_contact_work"]) // n
+    held = ((slots[:, None] >> (8 * np.arange(k_slots))[None, :]) & 255) - 1
+    rows, cols = np.nonzero(held >= 0)
+    data["state/block_wall_mask"] = np.bitwise_or.reduce(np.where(held >= 0, 1 << np.maximum(held, 0), 0), axis=1).astype(np.int32)
+    for key in ("state/wall_tangential", "state/wall_normal_spring", "state/wall_contact_work"):
+        a = np.asarray(data[key]).reshape((n, k_slots) + np.asarray(data[key]).shape[1:])
+        out = np.zeros((n, walls) + a.shape[2:], dtype=a.dtype)
+        out[rows, held[rows, cols]] = a[rows, cols]
+        data[key] = out.reshape((n * walls,) + a.shape[2:])
+    del data["state/wall_slot_overflow"]
+    return data
+
+
+@pytest.mark.parametrize("version", [4, 6])
+def test_older_checkpoints_resume_with_their_wall_pairs_converted(tmp_path, version):
+    """Check that a checkpoint of format version 6 (a slot per block and wall, a contact mask) or 4
+    (no mask either: it is derived from the pairs' overlaps, which version 4 zeroed whenever a pair
+    opened) resumes to the same run as the current format (the pairs in contact move into the
+    blocks' slots)."""
     import shutil
 
     from granwarp import checkpoint as ck
@@ -347,14 +367,16 @@ def test_version_4_checkpoint_resumes_with_the_derived_wall_mask(tmp_path):
     a = gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=1.2e-3"]), out_dir=tmp_path / "A")
     a.run()
     gw.Simulation(_config(tmp_path, CRUSH, over + ["simulation.duration=6.0e-4"]), out_dir=tmp_path / "B").run()
-    shutil.copytree(tmp_path / "B", tmp_path / "B4")
+    shutil.copytree(tmp_path / "B", tmp_path / "B_old")
     with np.load(tmp_path / "B" / ck.CHECKPOINT_NAME) as npz:
         data = {k: npz[k] for k in npz.files}
-    assert np.any(data["state/block_wall_mask"] != 0)  # some blocks touch walls at the checkpoint
-    del data["state/block_wall_mask"]
-    data["format_version"] = np.array(4, dtype=np.int64)
-    np.savez(tmp_path / "B4" / ck.CHECKPOINT_NAME, **data)
-    b = resume_simulation(tmp_path / "B4", overrides=["simulation.duration=1.2e-3"])
+    assert np.any(data["state/block_wall_slots"] != 0)  # some blocks touch walls at the checkpoint
+    data = _per_wall_pairs(data, a.model.world_wall_count)
+    if version == 4:
+        del data["state/block_wall_mask"]
+    data["format_version"] = np.array(version, dtype=np.int64)
+    np.savez(tmp_path / "B_old" / ck.CHECKPOINT_NAME, **data)
+    b = resume_simulation(tmp_path / "B_old", overrides=["simulation.duration=1.2e-3"])
     b.run()
     for name in a.state.array_names:
         np.testing.assert_array_equal(getattr(b.state, name).numpy(), getattr(a.state, name).numpy(), err_msg=name)

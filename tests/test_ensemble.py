@@ -204,25 +204,27 @@ def test_resumed_ensemble_matches_the_uninterrupted_one(tmp_path, device):
 
 
 def test_wall_limit_is_per_world():
-    """Check that the 31-wall limit (one mask bit per wall) counts the walls of one world: 16 worlds of
-    two walls build, one world of 32 walls is refused with one line."""
+    """Check that the 255-wall limit (a pair slot holds the wall's index in 8 bits) counts the walls of
+    one world: 128 worlds of two walls build, one world of 256 walls is refused with one line."""
+    from granwarp.builder import MAX_WALLS
     from granwarp.mesh import mesh_sphere
 
-    mesh = mesh_sphere(0.02, 0.008)
+    mesh = mesh_sphere(0.02, 0.012)
+    worlds = (MAX_WALLS + 1) // 2
     builder = gw.ModelBuilder(gw.Material(unbreakable=True))
-    for w in range(16):
+    for w in range(worlds):
         if w:
             builder.begin_world()
         builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
         builder.add_wall((0.0, 0.0, -0.0101), (0.0, 0.0, 1.0))
         builder.add_wall((0.0, 0.0, 0.0101), (0.0, 0.0, -1.0))
     model = builder.finalize("cpu")
-    assert model.wall_count == 32 and model.world_wall_count == 2
+    assert model.wall_count == MAX_WALLS + 1 and model.world_wall_count == 2
     builder = gw.ModelBuilder(gw.Material(unbreakable=True))
     builder.add_grains(mesh.points, mesh.tets, np.zeros(len(mesh.tets), dtype=np.int64))
-    for k in range(32):
+    for k in range(MAX_WALLS + 1):
         builder.add_wall((0.0, 0.0, -0.0101 - k * 1e-3), (0.0, 0.0, 1.0))
-    with pytest.raises(gw.ConfigError, match="at most 31"):
+    with pytest.raises(gw.ConfigError, match=f"at most {MAX_WALLS}"):
         builder.finalize("cpu")
 
 
