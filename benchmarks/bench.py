@@ -414,7 +414,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         memory_kind = "cuda mempool high-water mark since before the build"
     else:
         peak = held
-        memory_kind = "sum of the Warp arrays held (model, state, backup, control, contacts, broad phase)"
+        memory_kind = "sum of the Warp arrays held (model, state, backup, control, fixed-point sums, fragments, contacts, broad phase)"
     result = {
         "device": str(dev),
         "device_name": dev.name,

@@ -21,12 +21,17 @@ counts the contact by the section's centroid. ``wall_normal_spring`` holds ``(W,
 and ``wall_contact_work`` ``W`` plus the
 tangential spring's work: an opened pair loses only the latter.
 
-Far pairs cost almost nothing: ``block_wall_mask`` has bit ``k`` set while the block touches wall
-``k``, and a pair whose bit is clear has zero slots. When the step runs in place (``state_in`` is
-``state_out``, as :class:`granwarp.Simulation` steps) a block that is beyond its bounding radius from
-a wall and was not touching it reads nothing of that pair and writes nothing; with two states every
-slot is written (the out state's slots may be stale). Only the blocks near a wall, a small part of a
-large bed, then move their pair slots each step.
+Pair slots: a block keeps the history of at most ``K = Model.wall_slot_count`` (three) wall pairs at
+once, in its slots ``i K + s`` of ``wall_tangential``, ``wall_normal_spring`` and
+``wall_contact_work``; ``block_wall_slots`` names the wall of each slot (8 bits a slot). A pair
+takes a free slot when it closes and gives it back, cleared, when it opens; the pairs whose wall has
+left the block's bounding sphere open first, so that their slots are free for the step's new pairs.
+A contact that finds no free slot (a block touching four walls at once; never in a box's corner)
+acts for its step without a tangential spring, loses its spring's work at once and is counted in
+``wall_slot_overflow``. When the step runs in place (``state_in`` is ``state_out``, as
+:class:`granwarp.Simulation` steps) a block with no pair in use and every wall beyond its bounding
+radius reads and writes nothing of its slots; with two states every slot is written (the out
+state's slots may be stale).
 
 Per wall the kernel also sums the force the blocks exert on the wall (``wall_force``) and, for
 measuring points on a wall, the wall-normal force of the contacts whose point lies within the
@@ -35,7 +40,7 @@ measuring circle. Every load and energy goes into the step's fixed-point sums
 
 Energy (J, see :mod:`granwarp.kernels.contact_force`): the dashpot work of the step goes to
 the block's own bin of ``block_energy_dashpot``; the spring
-work accumulates per (block, wall) pair in ``wall_contact_work`` (the energy that contact holds) and,
+work accumulates per block-wall pair in its slot of ``wall_contact_work`` (the energy that contact holds) and,
 when the pair opens, what is left there (the contact law is not conservative) moves to the block's
 bin of ``block_energy_contact_loss``. The law works on the velocity relative to the wall, so the
 spring of a moving wall (the plate) holds what the wall's work (``wall_work``, booked by
