@@ -145,12 +145,12 @@ def _arrays_of(obj):
 
 
 def held_array_bytes(sim) -> int:
-    """Bytes of every Warp array held by the model, state, backup state, control, fragment motion and
+    """Bytes of every Warp array held by the model, state, control, solver, fragment motion and
     numbering, the solver's fixed-point sums, contacts and broad phase of ``sim`` (views counted once:
     the union of the address ranges). The broad phase's hash grid and Warp's own scratch are native
     allocations, not counted."""
     solver = sim.solver
-    owners = [sim.model, sim.state, sim._backup, sim.control, sim, solver.fragments, solver.sums, solver.grain_fragments]
+    owners = [sim.model, sim.state, sim.control, sim, solver, solver.fragments, solver.sums, solver.grain_fragments]
     if sim.contacts is not None:
         owners += [sim.contacts, sim.contacts.broad, sim.contacts.broad.fragment_index]
     spans = sorted({(a.ptr, a.ptr + a.capacity) for o in owners for a in _arrays_of(o) if a.ptr})
@@ -385,14 +385,14 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
     load_start = plate_load(sim)
     if load_start <= 0.0:
         log("warning: the plate does not press on the bed yet after the warm-up; raise --warmup")
-    rebuilds0, redos0 = sim.rebuilds, sim.redos
+    rebuilds0, freezes0 = sim.rebuilds, sim.freezes
     t0 = time.perf_counter()
     done = sim.advance(steps)
     wp.synchronize_device(dev)
     wall = time.perf_counter() - t0
     if done != steps:
         raise RuntimeError(f"the timed pass took {done} of {steps} steps")
-    rebuilds, redos = sim.rebuilds - rebuilds0, sim.redos - redos0
+    rebuilds, freezes = sim.rebuilds - rebuilds0, sim.freezes - freezes0
     active_end = sim.contacts.read_stats()[0] if sim.contacts is not None else 0
     mem_after = device_memory(dev)
     held = held_array_bytes(sim)
@@ -414,7 +414,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         memory_kind = "cuda mempool high-water mark since before the build"
     else:
         peak = held
-        memory_kind = "sum of the Warp arrays held (model, state, backup, control, fixed-point sums, fragments, contacts, broad phase)"
+        memory_kind = "sum of the Warp arrays held (model, state, control, fixed-point sums, fragments, contacts, broad phase)"
     result = {
         "device": str(dev),
         "device_name": dev.name,
@@ -439,7 +439,7 @@ def measure(grains, mesh_size, steps, warmup, device="cpu", diameter=0.04, plate
         "block_contacts": int(contacts[-1]),
         "mean_active_contacts": float(np.mean(contacts)),
         "contact_rebuilds": rebuilds,
-        "contact_redos": redos,
+        "contact_freezes": freezes,
         "max_candidates": sim.contacts.broad.max_candidates if sim.contacts is not None else 0,
         "candidate_pairs": sim.contacts.broad.total if sim.contacts is not None else 0,
         "candidate_capacity": sim.contacts.broad.capacity if sim.contacts is not None else 0,
@@ -475,7 +475,7 @@ def table(r) -> str:
         f"{'block_count':<42}{r['block_count']:>14,}",
         f"{'beam_count':<42}{r['beam_count']:>14,}",
         f"{'mean active contacts':<42}{r['mean_active_contacts']:>14,.0f}",
-        f"{'contact rebuilds / redos in the timed steps':<42}{r['contact_rebuilds']:>9} / {r['contact_redos']:<3}",
+        f"{'contact rebuilds / freezes in the timed steps':<42}{r['contact_rebuilds']:>9} / {r['contact_freezes']:<3}",
         f"{'ms per contact rebuild':<42}{r['ms_per_rebuild'] or 0.0:>14.3f}",
         f"{'plate load at start / end of timing (N)':<42}{r['plate_force_start']:>9.3g} / {r['plate_force_end']:.3g}",
         f"{'timed steps':<42}{r['steps']:>14}",

@@ -7,11 +7,12 @@ that no touching pair is missed. Typical use in a simulation loop::
     bp.build(state)                        # outside the captured loop (reads the pair count)
     for chunk in ...:
         for step in chunk:                 # captured
-            solver.step(...)               # narrow phase reads bp.candidate_block / candidate_owner / candidate_start
-            bp.launch_motion(state)        # no host read, capturable
+            solver.step(...)               # first bp.launch_motion(state): the watch, and past half
+                                           # the skin the worlds freeze (no host read, capturable);
+                                           # then the narrow phase reads the candidate list
         motion, beams_changed = bp.read_watch()   # one host read per chunk
-        if motion > bp.skin / 2: restore the chunk's start state, bp.build(start_state), redo it
-        elif beams_changed: bp.build(state)       # refresh the exclusions for the next chunk
+        if motion > bp.skin / 4 or beams_changed:
+            bp.build(state)                # a fresh list; the frozen worlds step again
 """
 
 from __future__ import annotations
@@ -166,6 +167,8 @@ class BroadPhase:
         self.max_needed = self.counters[kbp.MAX_NEEDED : kbp.MAX_NEEDED + 1]
         self.watch = wp.zeros(2, dtype=float, device=dev)
         self.max_motion = self.watch[0:1]
+        #: (M,) int32: 1 for a world that the skin watch stopped (:meth:`launch_motion`) until the next build
+        self.world_frozen = wp.zeros(model.world_count, dtype=wp.int32, device=dev)
 
         self.block_lower = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.block_upper = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -194,7 +197,7 @@ class BroadPhase:
         ``state.beam_intact``). A counting pass, a prefix sum, then a fill pass; when the pairs do not
         fit the capacity it grows (:meth:`_grow`) before the fill, so no pair is ever dropped. The only
         host read is that of ``counters`` after the counting pass; resets ``max_motion`` and the
-        beam-change flag.
+        beam-change flag, and lets the worlds of ``state`` that the skin watch froze step again.
         """
         model = self.model
         intact = state.beam_intact if beam_intact is None else beam_intact
@@ -219,6 +222,8 @@ class BroadPhase:
         self.total = total
         self.max_candidates = int(counters[kbp.MAX_NEEDED])
         self.build_count += 1
+        # the list is valid for this state: the worlds the skin watch froze step again
+        self.thaw(state)
         return self.total
 
     def _launch(self, intact, mode):
@@ -243,10 +248,18 @@ class BroadPhase:
 
     # ------------------------------------------------------------------------ skin checks
     def launch_motion(self, state):
-        """Raise ``max_motion`` to the motion bound of ``state`` since the build and flag broken beams
-        (two launches, no host read: call it every step inside the captured loop)."""
+        """Raise ``max_motion`` to the motion bound of ``state`` since the build, flag broken beams,
+        and freeze the worlds that step once ``max_motion`` passed half the skin (``state.world_active``
+        0 and :attr:`world_frozen` 1: the list may miss a contact; :meth:`thaw` after the next build
+        lets them step again). Three launches, no host read: the solver's step launches them first,
+        on its start state, so that no step runs on a list that may miss a contact."""
         kbp.launch_motion(self.model, state, self)
         kbp.launch_beam_change(self.model, state, self)
+        kbp.launch_freeze(self.model, state, self)
+
+    def thaw(self, state):
+        """Let the worlds of ``state`` that :meth:`launch_motion` froze step again (the list is new)."""
+        kbp.launch_thaw(self.model, state, self)
 
     def read_watch(self):
         """One host read: ``(max_motion in m, beams_changed as bool)`` since the last build."""
@@ -255,12 +268,12 @@ class BroadPhase:
 
     def needs_rebuild(self) -> bool:
         """True when some vertex may have moved more than ``skin / 2`` since the build (reads
-        ``max_motion``): the list may have missed a contact and the steps since must be redone."""
+        ``max_motion``): the list may miss a contact, and a step on it freezes the worlds."""
         return self.read_watch()[0] > 0.5 * self.skin
 
     def beams_changed(self) -> bool:
         """True when a beam broke since the build (as recorded by :meth:`launch_motion`): pairs that
-        were excluded may now touch, so build again (no redo needed for the motion)."""
+        were excluded may now touch, so build again."""
         return self.read_watch()[1]
 
     def motion_exceeded(self, state) -> bool:

@@ -3,10 +3,10 @@
 The candidate list is built outside the step (:meth:`Contacts.build`); inside the step
 (:meth:`Contacts.collide_and_apply`, called by :meth:`granwarp.Solver.step`) every candidate pair goes
 through a cheap separation filter and those that may touch through the common plane and the contact
-law, and the motion since the build is watched. The
-simulation loop reads the watch once per chunk of steps: past half the Verlet skin the chunk is
-redone from a saved state after a rebuild, so no contact is ever missed; after a beam broke the list
-is rebuilt so that newly freed neighbours become candidates.
+law. The step watches the motion since the build first: past half the Verlet skin it freezes the
+worlds (they take no step until the next build), so no contact is ever missed. The simulation loop
+reads the watch once per chunk of steps and rebuilds past a quarter skin, after a freeze, and after
+a beam broke (so that newly freed neighbours become candidates).
 """
 
 from __future__ import annotations
@@ -64,9 +64,9 @@ class Contacts:
         Returns the number of candidate pairs. Reallocates the per-slot arrays only when the
         capacity grew (a captured graph must then be captured again: compare :attr:`layout_version`).
         The previous list is kept only during the call, for the remap: in ``scratch`` when given (a
-        tuple as :meth:`save` returns, of the current capacity, whose contents may be overwritten;
-        the Simulation passes its chunk backup, stale once the chunk is accepted), else in temporary
-        copies (36 B per slot allocated for the call)."""
+        tuple as :meth:`save` returns, of the current capacity, whose contents may be overwritten),
+        else in temporary copies (36 B per slot allocated for the call). Lets the worlds of ``state``
+        that the skin watch froze step again."""
         broad = self.broad
         if not self._built:
             total = broad.build(state)
@@ -118,7 +118,6 @@ class Contacts:
         :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
         launch_reset_stats(model, self, state_in)
         launch_block_contact(model, self, state_in, state_out, dt, fragments, sums)
-        self.broad.launch_motion(state_in)
 
     def held_energy(self, world: int | None = None) -> float:
         """Energy (J) the springs of the touching block pairs hold: the sum of :attr:`work` (one host

@@ -129,8 +129,8 @@ class WorldRun:
         return self.sim.rebuilds
 
     @property
-    def redos(self) -> int:
-        return self.sim.redos
+    def freezes(self) -> int:
+        return self.sim.freezes
 
 
 @dataclass

@@ -225,7 +225,7 @@ def run_summary(sim, stop_reason: str) -> dict:
                 "block_contacts": active,
                 "max_block_overlap": deepest,
                 "contact_rebuilds": sim.rebuilds,
-                "contact_redos": sim.redos,
+                "contact_freezes": sim.freezes,
                 "contact_skin": sim.contacts.broad.skin,
             }
         )

@@ -126,7 +126,6 @@ class Simulation:
         if self.model.world_count > 1 and self.rig.active and cfg.plate.stop_displacement is not None:
             limits = [max(1, min(travel, NO_STEP_LIMIT)) for travel in self._world_travel_steps()]
             self.control.world_step_limit.assign(np.array(limits, dtype=np.int32))
-        self._backup = self.model.state()
         #: steps a chunk may take before the skin (and the stop force) is checked
         self._chunk_limit = 64
         self.contacts = None
@@ -134,7 +133,7 @@ class Simulation:
             self.contacts = Contacts(self.model)
             self.contacts.build(self.state)
         self.rebuilds = 0
-        self.redos = 0
+        self.freezes = 0
         self.step_count = 0
         self.time = 0.0
         #: set (e.g. by a signal handler) to stop the run at the end of the current chunk of steps
@@ -164,7 +163,7 @@ class Simulation:
             "beam_count": self.model.beam_count,
             "wall_count": self.model.wall_count,
             "rebuilds": self.rebuilds,
-            "redos": self.redos,
+            "freezes": self.freezes,
             "chunk_limit": getattr(self, "_chunk_limit", None),
             "history_every": self._history_every,
             "frame_index": self.frame_index,
@@ -181,7 +180,7 @@ class Simulation:
         self.step_count = int(extra["step"])
         self.time = self.step_count * self.dt
         self.rebuilds = int(extra["rebuilds"])
-        self.redos = int(extra["redos"])
+        self.freezes = int(extra["freezes"])
         if extra.get("chunk_limit") is not None:
             self._chunk_limit = int(extra["chunk_limit"])
         self._history_every = extra.get("history_every")
@@ -268,16 +267,19 @@ class Simulation:
         """Advance up to ``steps`` steps of ``self.dt``; return the steps taken.
 
         Without block contact and stop force this is a plain loop with no host reads. Otherwise the
-        steps run in chunks from a saved state, and after each chunk the broad phase's motion watch
-        and the plate's stop trigger are read once:
-          - if some vertex may have moved more than half the skin, the chunk is redone after a
-            rebuild with a shorter chunk (no contact is missed);
-          - if the plate load reached ``plate.stop_force`` inside the chunk, the chunk is redone up
-            to the step where it first did, ``self.stopped`` is set and fewer steps are returned;
+        steps run in chunks, and after each chunk the device's step counter, the broad phase's motion
+        watch and the worlds' stops are read once:
+          - the step itself freezes every world once some vertex may have moved more than half the
+            skin since the last build (no step runs on a list that may miss a contact): the chunk
+            then took fewer steps, the candidates are rebuilt (which lets the worlds step again) and
+            the next chunk is shorter;
+          - a world whose plate load reached ``plate.stop_force`` stopped on the device at that step,
+            and the step counter counts only steps that some world took: a one-world run ends at its
+            stop step (``self.stopped``), an ensemble when its last world stopped;
           - if a beam broke or the motion passed a quarter skin, the candidates are rebuilt.
 
-        When :attr:`stop_requested` is set the advance ends after the current accepted chunk (where
-        an uninterrupted run would go on with the same state and chunk length).
+        When :attr:`stop_requested` is set the advance ends after the current chunk (where an
+        uninterrupted run would go on with the same state and chunk length).
         """
         if self.contacts is None and not self._stop_watch:
             done = 0
@@ -295,47 +297,32 @@ class Simulation:
         while done < steps and not self.stopped:
             n = self._ramp(min(steps - done, self._chunk_limit))
             start = self.step_count
-            self._save()
+            counted = int(self.state.step_counter.numpy()[0])
             self._steps(n)
+            taken = int(self.state.step_counter.numpy()[0]) - counted
             motion, beams_changed = broad.read_watch() if broad is not None else (0.0, False)
-            if broad is not None and motion > 0.5 * broad.skin and n > 1:
-                self._restore()
-                self.redos += 1
+            frozen = broad is not None and motion > 0.5 * broad.skin
+            done += taken
+            self.step_count = start + taken
+            self.time = self.step_count * self.dt
+            if broad is not None and (motion > 0.25 * broad.skin or beams_changed):
+                # also lets the worlds the skin watch froze step again
+                self.contacts.build(self.state)
+                self.rebuilds += 1
+            if frozen:
+                self.freezes += 1
                 self._chunk_limit = max(1, n // 2)
-                continue
+            elif broad is None:
+                self._chunk_limit = min(4096, 2 * self._chunk_limit)
+            else:
+                rate = motion / max(taken, 1)
+                self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate))) if rate > 0.0 else min(4096, 2 * self._chunk_limit)
             if self._stop_watch and self.model.world_count > 1:
                 # each world froze at its own stop on the device: the ensemble stops with the last
                 if not self.state.world_active.numpy().any():
                     self.stopped = True
-            elif self._stop_watch:
-                stop = int(self.state.stop_step.numpy()[0])
-                if stop >= 0:
-                    # redo the chunk up to the first step whose load reached stop_force
-                    self._restore()
-                    keep = stop - start
-                    self._steps(keep)
-                    while keep < n and int(self.state.stop_step.numpy()[0]) < 0:
-                        self._steps(1)
-                        keep += 1
-                    n = keep
-                    self.stopped = True
-            done += n
-            self.step_count = start + n
-            self.time = self.step_count * self.dt
-            if broad is None:
-                self._chunk_limit = min(4096, 2 * self._chunk_limit)
-                if self.stop_requested:
-                    break
-                continue
-            rate = motion / max(n, 1)
-            if motion > 0.25 * broad.skin or beams_changed:
-                # the chunk backup is stale now: the rebuild keeps the old slots in it, not in copies
-                self.contacts.build(self.state, scratch=getattr(self, "_history_backup", None))
-                self.rebuilds += 1
-            if rate > 0.0:
-                self._chunk_limit = int(max(1, min(4096, 0.4 * broad.skin / rate)))
-            else:
-                self._chunk_limit = min(4096, 2 * self._chunk_limit)
+            elif self._stop_watch and int(self.state.stop_step.numpy()[0]) >= 0:
+                self.stopped = True
             if self.stop_requested:
                 break
         return done
@@ -375,18 +362,6 @@ class Simulation:
             interval = sim.output_interval or sim.duration / 100.0
             self._history_every = max(1, int(round(interval / self.dt)))
         return self._history_every
-
-    def _save(self):
-        self._backup.assign(self.state)
-        if self.contacts is not None:
-            self._history_backup = self.contacts.save(getattr(self, "_history_backup", None))
-
-    def _restore(self):
-        self.state.assign(self._backup)
-        if self.contacts is not None:
-            self.contacts.restore(self._history_backup)
-            self.contacts.build(self.state, scratch=self._history_backup)
-            self.rebuilds += 1
 
     def run(self) -> RunResult:
         """Run to ``simulation.duration``; write outputs into ``out_dir`` when given.

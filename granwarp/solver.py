@@ -1,10 +1,12 @@
 """The explicit solver: one call of :meth:`Solver.step` advances a State by ``dt``.
 
-The step launches, in order: load reset, fragment rigid-body motion (for the contact dashpot), beams, block-wall contact, block-block contact (when a
-:class:`granwarp.Contacts` is given), load readout, integration, wall motion, plate monitor (load, peak, work, each world's stop).
+The step launches, in order: the skin watch (when a :class:`granwarp.Contacts` is given: it freezes the
+worlds once its candidate list may miss a contact), the step gate, load reset, fragment rigid-body motion
+(for the contact dashpot), beams, block-wall contact, block-block contact, load readout, integration, wall
+motion, plate monitor (load, peak, work, each world's stop) and the step counter.
 The stages add their loads and energies into fixed-point sums (:mod:`granwarp.kernels.loads`), which
 the readout writes into the State: a step gives the same bits whatever order the GPU's threads come in. Each
-stage leaves the worlds that have stopped as they are (``State.world_active``). It allocates nothing and reads
+stage leaves the worlds that have stopped, or are frozen, as they are (``State.world_active``). It allocates nothing and reads
 nothing back to the host, so a sequence of steps can be captured as a CUDA graph.
 """
 
@@ -17,7 +19,7 @@ from .kernels.beam import launch_beam_forces
 from .kernels.fragment_motion import FragmentIndex, FragmentMotion
 from .kernels.integrate import launch_integrate
 from .kernels.loads import launch_read_loads, launch_reset_loads, make_load_sums
-from .kernels.plate import launch_plate_monitor
+from .kernels.plate import launch_plate_monitor, launch_step_gate
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
 
 
@@ -32,6 +34,8 @@ class Solver:
         self.sums = make_load_sums(model)
         #: rigid-body motion of every fragment, recomputed at the start of each step
         self.fragments = FragmentMotion(model, self.sums)
+        #: (1,) int32: whether some world takes the current step (``launch_step_gate``)
+        self.stepping = wp.zeros(1, dtype=wp.int32, device=model.device)
         #: the grains as the fragments, for steps without block contact (one host read here)
         self.grain_fragments = FragmentIndex(model, model.block_grain_root)
         self.grain_fragments.number(model)
@@ -58,22 +62,28 @@ class Solver:
                 walls and pass through each other (fine for one grain, or grains that never meet).
                 Make it with ``contacts = Contacts(model)`` and ``contacts.build(state)`` before the
                 first step. Its candidate list stays valid while no vertex has moved more than half
-                the skin (``contacts.broad.skin``, m) since the last build: every few steps read
-                ``motion, beams_changed = contacts.broad.read_watch()`` (m since the build, and
-                whether a beam broke; the step updates the watch) and call ``contacts.build(state)``
-                when ``motion > 0.25 * contacts.broad.skin`` or ``beams_changed``, checking often
-                enough that no vertex moves another quarter skin in between. (The
-                :class:`granwarp.Simulation` does this per chunk of steps and redoes a chunk that
-                passed half the skin: :meth:`granwarp.Simulation.advance`.)
+                the skin (``contacts.broad.skin``, m) since the last build. The step first updates
+                the watch on ``state_in`` and, once that bound is passed, does nothing: every world
+                that stepped is frozen (``state_in.world_active`` 0,
+                ``contacts.broad.world_frozen`` 1) until ``contacts.build(state)``, which lets them
+                step again. So no step runs on a list that may miss a contact; to keep stepping,
+                every few steps read ``motion, beams_changed = contacts.broad.read_watch()`` (m
+                since the build, and whether a beam broke) and call ``contacts.build(state)`` when
+                ``motion > 0.25 * contacts.broad.skin`` or ``beams_changed``. (The
+                :class:`granwarp.Simulation` does this per chunk of steps: :meth:`granwarp.Simulation.advance`.)
             dt: time step (s), at most ``model.dt_critical``.
 
         Loads of this step are summed in :attr:`sums` and written into ``state_in.block_force/torque``,
         ``wall_force`` and ``measure_force``. Nothing is allocated or read back to the host.
         """
         model = self.model
+        if contacts is not None:
+            # the skin watch of the start state (it freezes the worlds if the list may miss a contact)
+            contacts.broad.launch_motion(state_in)
         if state_out is not state_in:
             for name in state_in.carried_names:
                 wp.copy(getattr(state_out, name), getattr(state_in, name))
+        launch_step_gate(model, state_in, self.stepping)
         sums = self.sums
         launch_reset_loads(model, state_in, sums)
         # fragments: the broad phase's (renumbered at each rebuild), else the grains
@@ -85,4 +95,4 @@ class Solver:
         launch_read_loads(model, state_in, state_out, sums)
         launch_integrate(model, state_in, state_out, control, dt)
         launch_advance_walls(model, state_in, state_out, control, dt)
-        launch_plate_monitor(model, state_in, state_out, control, dt)
+        launch_plate_monitor(model, state_in, state_out, control, dt, self.stepping)

@@ -493,3 +493,34 @@ def launch_beam_change(model, state, broad):
         outputs=[broad.watch],
         device=model.device,
     )
+
+
+@wp.kernel
+def freeze_kernel(watch: wp.array(dtype=float), half_skin: float, world_active: wp.array(dtype=wp.int32), world_frozen: wp.array(dtype=wp.int32)):
+    """One thread per world: once some vertex may have moved more than half the skin since the build
+    (``watch[0]``), the candidate list may miss a contact: a world that steps stops stepping
+    (``world_active`` 0) and is marked frozen until the next build thaws it."""
+    w = wp.tid()
+    if watch[0] > half_skin and world_active[w] != 0:
+        world_active[w] = 0
+        world_frozen[w] = 1
+
+
+@wp.kernel
+def thaw_kernel(world_active: wp.array(dtype=wp.int32), world_frozen: wp.array(dtype=wp.int32)):
+    """One thread per world: a world frozen by :func:`freeze_kernel` steps again."""
+    w = wp.tid()
+    if world_frozen[w] != 0:
+        world_active[w] = 1
+        world_frozen[w] = 0
+
+
+def launch_freeze(model, state, broad):
+    """Freeze every world of ``state`` that steps once ``broad.watch[0]`` passed half the skin
+    (capturable; the step's first stage, after :func:`launch_motion` of the same state)."""
+    wp.launch(freeze_kernel, dim=model.world_count, inputs=[broad.watch, 0.5 * broad.skin], outputs=[state.world_active, broad.world_frozen], device=model.device)
+
+
+def launch_thaw(model, state, broad):
+    """Let the worlds of ``state`` that :func:`launch_freeze` froze step again (after a build)."""
+    wp.launch(thaw_kernel, dim=model.world_count, inputs=[], outputs=[state.world_active, broad.world_frozen], device=model.device)

@@ -4,8 +4,9 @@ One thread per world, after the wall stage has summed ``wall_force`` and the wal
 stops when its plate load first reaches ``Model.plate_stop_force`` (``State.stop_step`` takes the
 step) or once it took ``Control.world_step_limit`` steps: ``State.world_active`` turns 0, and from
 the next step on every stage leaves the world as it is. Everything stays on the device (no host
-read in the step): the host reads ``stop_step`` once per chunk of steps (a one-world run redoes the
-chunk up to the stop, so that it ends there).
+read in the step): the host reads ``stop_step`` once per chunk of steps. ``State.step_counter``
+counts the steps that some world took, so a run whose worlds have all stopped counts no more: a
+one-world run ends at its stop step.
 """
 
 import warp as wp
@@ -54,13 +55,30 @@ def plate_monitor_kernel(
 
 
 @wp.kernel
-def count_step_kernel(step_counter: wp.array(dtype=wp.int32)):
-    step_counter[0] = step_counter[0] + 1
+def step_gate_kernel(world_count: int, world_active: wp.array(dtype=wp.int32), stepping: wp.array(dtype=wp.int32)):
+    """``stepping[0]`` <- 1 when some world steps in this step (its first stage), else 0."""
+    any_active = int(0)
+    for w in range(world_count):
+        if world_active[w] != 0:
+            any_active = 1
+    stepping[0] = any_active
 
 
-def launch_plate_monitor(model, state_in, state_out, control, dt):
+@wp.kernel
+def count_step_kernel(stepping: wp.array(dtype=wp.int32), step_counter: wp.array(dtype=wp.int32)):
+    """Count the step when some world took it (a step of stopped or frozen worlds only is none)."""
+    if stepping[0] != 0:
+        step_counter[0] = step_counter[0] + 1
+
+
+def launch_step_gate(model, state, stepping):
+    """At the start of a step: ``stepping`` (1,) int32 <- whether some world of ``state`` steps."""
+    wp.launch(step_gate_kernel, dim=1, inputs=[model.world_count, state.world_active], outputs=[stepping], device=model.device)
+
+
+def launch_plate_monitor(model, state_in, state_out, control, dt, stepping):
     """The last stage of a step: each world's plate load, peak, work and stop (by its plate load or
-    its step limit), then the step counter."""
+    its step limit), then the step counter (``stepping``: the flag of :func:`launch_step_gate`)."""
     wp.launch(
         plate_monitor_kernel,
         dim=model.world_count,
@@ -69,4 +87,4 @@ def launch_plate_monitor(model, state_in, state_out, control, dt):
         outputs=[state_out.plate_peak_force, state_out.plate_work, state_out.stop_step, state_out.world_active],
         device=model.device,
     )
-    wp.launch(count_step_kernel, dim=1, inputs=[state_out.step_counter], device=model.device)
+    wp.launch(count_step_kernel, dim=1, inputs=[stepping], outputs=[state_out.step_counter], device=model.device)

@@ -516,3 +516,83 @@ def test_history_follows_pairs_across_rebuilds(small_cloud, device):
             else:
                 assert hx == 0.0 and ox == -1.0
         assert 0 < kept < broad.total
+
+
+def _approaching_tets(device, speed):
+    """Two 5 mm tets face to face across 20 um, approaching at ``speed`` m/s each (no gravity,
+    unbreakable), and their contacts built."""
+    from granwarp.contacts import Contacts
+
+    s = 0.005
+    left = np.array([[0.0, 0.0, 0.0], [0.0, s, 0.0], [0.0, 0.0, s], [-s, s / 3, s / 3]])
+    left[:, 0] -= 1.0e-5
+    right = left * [-1.0, 1.0, 1.0]
+    b = ModelBuilder(Material(unbreakable=True, restitution=0.5), gravity=(0.0, 0.0, 0.0))
+    b.add_grains(np.vstack([left, right]), [[0, 1, 2, 3], [4, 5, 6, 7]], [0, 1], velocity=[[speed, 0.0, 0.0], [-speed, 0.0, 0.0]])
+    model = b.finalize(device)
+    state = model.state()
+    contacts = Contacts(model)
+    contacts.build(state)
+    return model, state, contacts
+
+
+@pytest.mark.parametrize("device", devices)
+def test_a_step_past_half_the_skin_freezes_the_worlds_until_the_next_build(device):
+    """Check that a step whose start state has a vertex more than half the skin from where the last
+    build saw it changes nothing, counts no step and freezes the world, that the next build lets it
+    step again, and that a step within the skin runs."""
+    from granwarp.solver import Solver
+
+    model, state, contacts = _approaching_tets(device, 0.5)
+    solver, control = Solver(model), model.control()
+    dt = 0.5 * model.dt_critical
+    solver.step(state, state, control, contacts, dt)
+    assert state.step_counter.numpy()[0] == 1 and state.world_active.numpy()[0] == 1
+    u = state.block_displacement.numpy().copy()
+    u[0, 1] += 0.51 * contacts.broad.skin
+    state.block_displacement.assign(u)
+    before = {name: getattr(state, name).numpy().copy() for name in state.array_names}
+    for _ in range(3):
+        solver.step(state, state, control, contacts, dt)
+    assert contacts.broad.world_frozen.numpy()[0] == 1
+    for name in state.array_names:
+        want = before[name].copy()
+        if name == "world_active":
+            want[:] = 0
+        np.testing.assert_array_equal(getattr(state, name).numpy(), want, err_msg=name)
+    contacts.build(state)
+    assert state.world_active.numpy()[0] == 1 and contacts.broad.world_frozen.numpy()[0] == 0
+    solver.step(state, state, control, contacts, dt)
+    assert state.step_counter.numpy()[0] == 2
+    assert not np.array_equal(state.block_displacement.numpy(), u)
+
+
+@pytest.mark.parametrize("device", devices)
+def test_long_chunks_that_freeze_give_the_run_of_short_chunks(device):
+    """Check that stepping two approaching tets through their impact in chunks of 4000 steps, with a
+    rebuild only after each chunk (the skin watch freezes the world mid-chunk, the build thaws it),
+    gives bit for bit the state of stepping with a rebuild check after every step, at the same count
+    of steps taken."""
+    from granwarp.solver import Solver
+
+    steps = 12000
+    runs = []
+    for chunk in (1, 4000):
+        model, state, contacts = _approaching_tets(device, 3.0)
+        solver, control = Solver(model), model.control()
+        dt = 0.5 * model.dt_critical
+        freezes = 0
+        while state.step_counter.numpy()[0] < steps:
+            for _ in range(min(chunk, steps - int(state.step_counter.numpy()[0]))):
+                solver.step(state, state, control, contacts, dt)
+            motion, _ = contacts.broad.read_watch()
+            freezes += int(contacts.broad.world_frozen.numpy()[0])
+            if motion > 0.25 * contacts.broad.skin:
+                contacts.build(state)
+        runs.append((freezes, {name: getattr(state, name).numpy() for name in state.array_names}))
+    assert runs[0][0] == 0 and runs[1][0] >= 2
+    assert runs[0][1]["step_counter"][0] == runs[1][1]["step_counter"][0] == steps
+    for name, value in runs[0][1].items():
+        np.testing.assert_array_equal(runs[1][1][name], value, err_msg=name)
+    # the tets met and rebounded: the right one moves right again
+    assert runs[0][1]["block_velocity"][1, 0] > 0.0

@@ -62,7 +62,7 @@ def _assert_same_run(a, b):
     assert sorted(arrays_a) == sorted(arrays_b)
     for key in arrays_a:
         np.testing.assert_array_equal(arrays_b[key], arrays_a[key], err_msg=key)
-    for key in ("step", "rebuilds", "redos", "chunk_limit"):
+    for key in ("step", "rebuilds", "freezes", "chunk_limit"):
         assert extra_b[key] == extra_a[key], key
     ha, hb = read_history(a / "history.csv"), read_history(b / "history.csv")
     assert list(ha) == list(hb)
@@ -130,7 +130,7 @@ def test_stop_between_chunks_then_resume_is_bit_identical(uninterrupted, tmp_pat
     assert result.interrupted
     stopped = result.summary["steps"]
     assert 0 < stopped < STEPS
-    assert sim.redos == 0 and stopped == position[0]
+    assert sim.freezes == 0 and stopped == position[0]
     assert stopped % EVERY != 0, "the stop falls between history rows, where only a chunk ends"
     assert read_history(tmp_path / "C" / "history.csv")["step"][-1] < stopped
     resumed = resume_simulation(tmp_path / "C")

@@ -14,7 +14,7 @@ from granwarp.scene import ensemble_worlds
 FAST = [*FAST_CRUSH, "output.frames=2"]
 
 #: figures that are the parts' and not the physics': timing and the shared contact bookkeeping
-NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_redos", "contact_skin", "dt_critical"}
+NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_freezes", "contact_skin", "dt_critical"}
 
 
 def _config(tmp_path, overrides):

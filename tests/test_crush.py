@@ -212,39 +212,28 @@ def test_bad_plate_ramp_time_is_refused(tmp_path):
         _config(tmp_path, CRUSH, ["plate.ramp_time=-1e-3"])
 
 
-def test_rebuild_through_the_chunk_backup_matches_rebuild_through_copies(tmp_path):
-    """Check that rebuilding the candidate list with the chunk backup as scratch (the Simulation's
-    way, no per-slot copies) gives bit for bit the run that rebuilds through temporary copies."""
+def test_rebuild_through_scratch_arrays_matches_rebuild_through_copies(tmp_path):
+    """Check that rebuilding the candidate list with scratch arrays for the old per-slot history
+    (``Contacts.build(state, scratch=...)``) gives bit for bit the run that rebuilds through its own
+    temporary copies."""
     over = ["simulation.dt=3.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
             "simulation.output_interval=3.0e-4", "material.unbreakable=false", "material.tensile_strength=2.0e5",
             "material.shear_strength=6.0e5",
             # the full moments, no bond friction: beams break and freed blocks slide (tangential history)
             "material.bond_moment_factor=1.0", "material.bond_friction=0.0"]
-    import warp as wp
-
     a = gw.Simulation(_config(tmp_path, CRUSH, over))
     b = gw.Simulation(_config(tmp_path, CRUSH, over))
     plain = b.contacts.build
-    b.contacts.build = lambda state, scratch=None: plain(state)
-    clones = []
-    clone = wp.clone
-    for sim in (a, b):
-        count = [0]
+    used = [0]
 
-        def counting(*args, count=count, **kw):
-            count[0] += 1
-            return clone(*args, **kw)
+    def through_scratch(state, scratch=None):
+        used[0] += 1
+        return plain(state, scratch=b.contacts.save())
 
-        wp.clone = counting
-        try:
-            sim.advance(3000)
-        finally:
-            wp.clone = clone
-        clones.append(count[0])
-    assert a.rebuilds == b.rebuilds >= 3
-    # the copying rebuild clones the four per-slot arrays each time the capacity stays (a growing
-    # capacity reallocates them instead); through the backup it does not: at least 3 rebuilds did so
-    assert clones[1] - clones[0] >= 4 * 3 and (clones[1] - clones[0]) % 4 == 0
+    b.contacts.build = through_scratch
+    a.advance(3000)
+    b.advance(3000)
+    assert a.rebuilds == b.rebuilds == used[0] >= 3
     for name in a.state.array_names:
         np.testing.assert_array_equal(getattr(a.state, name).numpy(), getattr(b.state, name).numpy(), err_msg=name)
     for name in ("history", "offset", "work", "normal_spring"):

@@ -13,7 +13,7 @@ from granwarp.model import State
 
 #: summary keys that are not results of the physics: timing, and the ensemble's shared contact
 #: bookkeeping (its skin and rebuilds follow all worlds) and critical step (the smallest of them)
-NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_redos", "contact_skin", "dt_critical", "seed"}
+NOT_COMPARED = {"wall_seconds", "tet_steps_per_second", "contact_rebuilds", "contact_freezes", "contact_skin", "dt_critical", "seed"}
 
 
 def _config(tmp_path, overrides):
