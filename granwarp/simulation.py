@@ -180,7 +180,7 @@ class Simulation:
         self.step_count = int(extra["step"])
         self.time = self.step_count * self.dt
         self.rebuilds = int(extra["rebuilds"])
-        self.freezes = int(extra["freezes"])
+        self.freezes = int(extra.get("freezes", extra.get("redos", 0)))
         if extra.get("chunk_limit") is not None:
             self._chunk_limit = int(extra["chunk_limit"])
         self._history_every = extra.get("history_every")
