@@ -15,7 +15,7 @@ from .kernels.wall_contact import MAX_WORLD_WALLS, WALL_SLOTS
 from .material import CONTACT_LAWS, Material, restitution_damping_factor
 from .mesh import matrix_to_quat
 from .model import Model
-from .packing import box_walls
+from .packing import container_walls
 
 #: walls of one world at most: a pair slot of ``State.block_wall_slots`` holds the wall's index + 1 in 8 bits
 MAX_WALLS = MAX_WORLD_WALLS
@@ -204,7 +204,14 @@ class ModelBuilder:
         """Add a container open at the top, of inner bounds ``lower``/``upper`` (m): the base and four
         side walls of :func:`granwarp.packing.box_walls` (named :data:`granwarp.packing.BOX_WALL_NAMES`).
         The base is the wall a plate presses against. Returns the five wall indices."""
-        ids = [self.add_wall(p, n, friction, name=name, stiffness=stiffness) for name, p, n in box_walls(lower, upper)]
+        return self.add_container("box", lower, upper, friction, stiffness)
+
+    def add_container(self, kind, lower, upper, friction=0.5, stiffness=None, facets=32):
+        """Add the container ``kind`` (``"box"`` or ``"cylinder"``, :func:`granwarp.packing.container_walls`)
+        in the bounds ``lower``/``upper`` (m): its base first, then its sides. The base is the wall a
+        plate presses against. Returns the wall indices."""
+        walls = container_walls(kind, lower, upper, facets)
+        ids = [self.add_wall(p, n, friction, name=name, stiffness=stiffness) for name, p, n in walls]
         self.base_wall = ids[0] - self._world_start[-1][1]  # within its world
         return ids
 

@@ -44,7 +44,7 @@ from .checks import (
 )
 from .errors import ConfigError
 from .material import Material
-from .packing import BOX_WALL_NAMES
+from .packing import CONTAINER_KINDS, container_names
 
 
 @dataclass(kw_only=True)
@@ -109,11 +109,13 @@ class OutputConfig:
 
 @dataclass(kw_only=True)
 class ContainerConfig:
-    """A box open at the top (a base and four side walls)."""
+    """A container open at the top: a box (a base and four side walls), or a vertical cylinder (a base
+    and a regular prism of ``facets`` planes with the circle's section, :mod:`granwarp.packing`)."""
 
-    kind: str = setting("box", choice("box"), "", "container shape")
-    lower: list = setting(REQUIRED, vec3, "m", "lower inner corner [x, y, z]")
+    kind: str = setting("box", choice(*CONTAINER_KINDS), "", "container shape: a box, or a cylinder inscribed in lower/upper")
+    lower: list = setting(REQUIRED, vec3, "m", "lower inner corner [x, y, z] (a cylinder's bounds: its x and y extents are the diameter)")
     upper: list = setting(REQUIRED, vec3, "m", "upper inner corner [x, y, z]")
+    facets: int = setting(32, integer_ge(8), "", "cylinder: side planes of the prism that stands for its wall (its section has the circle's area)")
     friction: float = setting(0.5, non_negative, "", "Coulomb friction coefficient of the walls")
     stiffness: float | None = setting(None, optional(positive), "Pa/m", "wall contact stiffness; unset: the rigid-wall default")
 
@@ -319,6 +321,11 @@ def _cross_check(cfg: Config):
         for k, axis in enumerate("xyz"):
             if not hi[k] > lo[k]:
                 raise ConfigError(f"container.upper[{k}] ({hi[k]:g}) must exceed container.lower[{k}] ({lo[k]:g}) along {axis}")
+        if box.kind == "cylinder" and not math.isclose(hi[0] - lo[0], hi[1] - lo[1], rel_tol=1e-9):
+            raise ConfigError(
+                f"container.kind = \"cylinder\" needs equal x and y extents (the diameter), got {hi[0] - lo[0]:g} and "
+                f"{hi[1] - lo[1]:g} m; set container.lower/upper to a square about the axis"
+            )
     if pk is not None:
         if g.centers is not None:
             raise ConfigError("give either grains.centers or a [packing] section, not both")
@@ -337,7 +344,7 @@ def _cross_check(cfg: Config):
     pl = cfg.plate
     if pl is not None and box is not None and pl.axis != "z":
         raise ConfigError('plate.axis must be "z" with a [container] (the box is open at the top); use [[walls]] for other rigs')
-    reserved = set(BOX_WALL_NAMES if box is not None else ()) | ({"plate"} if pl is not None else set())
+    reserved = set(container_names(box.kind, box.facets) if box is not None else ()) | ({"plate"} if pl is not None else set())
     for k, w in enumerate(cfg.walls):
         if w.name in reserved:
             raise ConfigError(f"walls[{k}].name '{w.name}' is taken by the container or the plate; choose another name")

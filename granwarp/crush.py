@@ -20,6 +20,8 @@ import sys
 
 import numpy as np
 
+from .packing import container_area
+
 QUASI_STATIC_INERTIAL_NUMBER = 1.0e-3
 
 
@@ -52,7 +54,7 @@ class PlateRig:
         if plate.area is not None:
             self.area = float(plate.area)
         elif box is not None:
-            self.area = float(np.prod([box.upper[k] - box.lower[k] for k in others]))
+            self.area = container_area(box.kind, box.lower, box.upper, box.facets)
         else:
             self.area = float(np.prod([np.ptp(rest[:, k]) for k in others]))
         if model.base_wall >= 0:

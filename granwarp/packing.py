@@ -1,4 +1,11 @@
-"""Containers and packings: the box's wall planes, and grains deposited under gravity.
+"""Containers and packings: the container's wall planes, and grains deposited under gravity.
+
+Two containers, both open at the top, inside the bounds ``lower``/``upper`` (m): a box, and a
+cylinder about the vertical axis through the middle of the bounds (their x and y extents equal: the
+diameter ``D``). The cylinder's wall is a regular prism of ``facets`` planes whose section has the
+circle's area (apothem ``R sqrt(pi / (N tan(pi / N)))``, ``R = D / 2``: 0.16% inside the circle at
+the 32 facets of the default, the corners 0.32% outside), so that a bed of a given mass stands as
+high as in the cylinder.
 
 A deposit drops rigid spheres into the container (Liu et al. (2019), section 4.1.1): they start on a loose
 lattice above the base with a random jitter and fall under gravity until their kinetic energy is
@@ -20,6 +27,51 @@ from .material import restitution_damping_ratio
 
 #: names of the container walls, in the order :func:`box_walls` returns them
 BOX_WALL_NAMES = ("base", "wall_x_min", "wall_x_max", "wall_y_min", "wall_y_max")
+#: container shapes (``container.kind``)
+CONTAINER_KINDS = ("box", "cylinder")
+
+
+def cylinder_apothem(radius: float, facets: int) -> float:
+    """Distance (m) from the axis to each side plane of the ``facets``-sided prism whose section has
+    the area of the circle of ``radius`` m."""
+    n = int(facets)
+    return float(radius) * math.sqrt(math.pi / (n * math.tan(math.pi / n)))
+
+
+def container_names(kind: str, facets: int = 32) -> tuple:
+    """Names of the container's walls in the order :func:`container_walls` returns them: the base
+    first, then the sides (``wall_000``, ``wall_001``, ... for a cylinder)."""
+    if kind == "box":
+        return BOX_WALL_NAMES
+    return ("base",) + tuple(f"wall_{k:03d}" for k in range(int(facets)))
+
+
+def container_walls(kind: str, lower, upper, facets: int = 32):
+    """The planes of the container ``kind`` in the bounds ``lower``/``upper`` (m): a list of
+    ``(name, point, normal)`` with unit normals pointing inside, the base first (the plane
+    ``z = lower[2]``). A cylinder's side ``k`` faces the axis from the angle ``2 pi k / facets``."""
+    if kind == "box":
+        return box_walls(lower, upper)
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    center = 0.5 * (lo + hi)
+    a = cylinder_apothem(0.5 * (hi[0] - lo[0]), facets)
+    walls = [("base", lo.copy(), np.array([0.0, 0.0, 1.0]))]
+    for k, name in enumerate(container_names(kind, facets)[1:]):
+        t = 2.0 * math.pi * k / int(facets)
+        out = np.array([math.cos(t), math.sin(t), 0.0])
+        walls.append((name, np.array([center[0], center[1], lo[2]]) + a * out, -out))
+    return walls
+
+
+def container_area(kind: str, lower, upper, facets: int = 32) -> float:
+    """Area (m^2) of the container's horizontal section (a cylinder's: the circle's, which its
+    prism keeps)."""
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    if kind == "box":
+        return float((hi[0] - lo[0]) * (hi[1] - lo[1]))
+    return float(math.pi * (0.5 * (hi[0] - lo[0])) ** 2)
 
 
 def box_walls(lower, upper):
@@ -86,8 +138,13 @@ def deposit_spheres(
     max_time: float = 5.0,
     device="cpu",
     order: str = "lattice",
+    kind: str = "box",
+    facets: int = 32,
 ):
-    """Drop rigid spheres of ``diameters`` (count,) m into the box ``lower``/``upper`` (m).
+    """Drop rigid spheres of ``diameters`` (count,) m into the container ``kind`` (``"box"`` or
+    ``"cylinder"`` of ``facets`` sides, :func:`container_walls`) in the bounds ``lower``/``upper`` (m).
+    In a cylinder the lattice fills the square inscribed in its section and the drop points are
+    drawn evenly over the disc a grain fits in.
 
     ``order``: ``"lattice"`` lets all of them fall at once from a loose lattice
     (:func:`initial_lattice`); ``"sequential"`` drops them one by one, as Liu et al. (2019) added
@@ -118,21 +175,35 @@ def deposit_spheres(
     g = float(np.linalg.norm(gravity))
     if g == 0.0:
         raise ConfigError("[packing] deposits under gravity: simulation.gravity must not be zero")
-    area = (hi[0] - lo[0]) * (hi[1] - lo[1])
+    area = container_area(kind, lo, hi, facets)
+    center = 0.5 * (lo + hi)
+    apothem = cylinder_apothem(0.5 * (hi[0] - lo[0]), facets) if kind == "cylinder" else 0.0
     bed_height = max(float(d.max()), float(np.sum(np.pi / 6.0 * d**3)) / (0.55 * area))
     kn = 1.0e3 * float(m.max()) * g * bed_height / float(d.min()) ** 2
     dt = 0.2 * math.sqrt(float(m.min()) / kn)
     release = np.zeros(count, dtype=np.int32)
     interval = 0.0
     if order == "lattice":
-        x0 = initial_lattice(d, lo, hi, rng)
+        if kind == "cylinder":
+            # the square inscribed in the prism's inner circle
+            half = np.array([apothem, apothem, 0.0]) / math.sqrt(2.0)
+            x0 = initial_lattice(d, np.append(center[:2], lo[2]) - half, np.append(center[:2], hi[2]) + half, rng)
+        else:
+            x0 = initial_lattice(d, lo, hi, rng)
     else:
-        if np.any(hi[:2] - lo[:2] < d[:, None]):
+        if np.any(hi[:2] - lo[:2] < d[:, None]) or (kind == "cylinder" and 2.0 * apothem < d.max()):
             raise ConfigError("packing.diameters: a grain is wider than the container's section")
         loose = max(float(d.max()), float(np.sum(np.pi / 6.0 * d**3)) / (0.5 * area))
         z_wait = lo[2] + loose + 1.5 * float(d.max())
         x0 = np.empty((count, 3))
-        x0[:, :2] = lo[:2] + r[:, None] + rng.random((count, 2)) * (hi[:2] - lo[:2] - d[:, None])
+        if kind == "cylinder":
+            # evenly over the disc of radius apothem - r about the axis
+            rho = (apothem - r) * np.sqrt(rng.random(count))
+            phi = 2.0 * math.pi * rng.random(count)
+            x0[:, 0] = center[0] + rho * np.cos(phi)
+            x0[:, 1] = center[1] + rho * np.sin(phi)
+        else:
+            x0[:, :2] = lo[:2] + r[:, None] + rng.random((count, 2)) * (hi[:2] - lo[:2] - d[:, None])
         x0[:, 2] = z_wait
         interval = 1.5 * math.sqrt(2.0 * float(d.max()) / g)
         release = np.round(np.arange(count) * interval / dt).astype(np.int32)
@@ -148,7 +219,7 @@ def deposit_spheres(
         "radius": wp.array(r.astype(f32), dtype=float, device=dev),
         "mass": wp.array(m.astype(f32), dtype=float, device=dev),
     }
-    planes = box_walls(lo, hi)
+    planes = container_walls(kind, lo, hi, facets)
     walls = {
         "point": wp.array(np.array([p for _, p, _ in planes], f32), dtype=wp.vec3, device=dev),
         "normal": wp.array(np.array([n for _, _, n in planes], f32), dtype=wp.vec3, device=dev),
@@ -194,7 +265,7 @@ def deposit_spheres(
     if not np.all(np.isfinite(centers)):
         raise ConfigError("the deposit blew up (non-finite positions); check the container and packing.diameters")
     # deepest penetration of a sphere into the base or a side wall (m): what the deposit's spring left
-    pressed = np.concatenate([r[:, None] - (centers - lo), (r[:, None] - (hi - centers))[:, :2]], axis=1)
+    pressed = np.stack([r - (centers - p) @ n for _, p, n in planes], axis=1)
     # and the deepest overlap of two spheres (m)
     i, j = neighbour_pairs(centers, r)
     overlap = r[i] + r[j] - np.linalg.norm(centers[i] - centers[j], axis=1)

@@ -21,7 +21,7 @@ from .config import Config
 from .errors import ConfigError
 from .material import MATERIAL_FIELDS
 from .mesh import instance_grains, load_mesh, mesh_sphere, random_quaternions
-from .packing import BOX_WALL_NAMES, assign_diameters, deposit_spheres, settle_grains
+from .packing import assign_diameters, container_names, deposit_spheres, settle_grains
 from .scene_checks import GrainShape, check_block_budget, check_scene
 
 #: the plate axis names and their indices
@@ -74,6 +74,8 @@ def grain_layout(cfg: Config):
         max_time=pk.max_time,
         device=sim.device,
         order=pk.order,
+        kind=box.kind,
+        facets=box.facets,
     )
     return centers, diameters, info
 
@@ -174,7 +176,7 @@ def _add_world(builder: ModelBuilder, cfg: Config, grains) -> None:
         builder.add_wall(w.point, w.normal, w.friction, name=w.name or f"walls[{k}]", stiffness=w.stiffness)
     box = cfg.container
     if box is not None:
-        builder.add_box(box.lower, box.upper, box.friction, stiffness=box.stiffness)
+        builder.add_container(box.kind, box.lower, box.upper, box.friction, stiffness=box.stiffness, facets=box.facets)
     plate = cfg.plate
     if plate is not None:
         axis = AXES[plate.axis]
@@ -190,7 +192,7 @@ def _add_world(builder: ModelBuilder, cfg: Config, grains) -> None:
         builder.add_plate(axis, position, plate.friction, stiffness=plate.stiffness, stop_force=plate.stop_force)
     walls = builder.walls[first_wall:]
     check_scene(points, tets, tet_grain, layout, [(w.name, w.point, w.normal) for w in walls],
-                named=cfg.packing is None, container=BOX_WALL_NAMES if box is not None else ())
+                named=cfg.packing is None, container=container_names(box.kind, box.facets) if box is not None else ())
     names = [w.name for w in walls]
     for mp in cfg.measuring_points:
         builder.add_measuring_point(first_wall + names.index(mp.wall), mp.center, mp.radius, mp.name)
@@ -199,8 +201,8 @@ def _add_world(builder: ModelBuilder, cfg: Config, grains) -> None:
 def build_scene(cfg: Config, device: str) -> Scene:
     """Build the :class:`Scene` of a resolved configuration on ``device``.
 
-    Walls are added in this order: the ``[[walls]]`` entries, the container's base and four sides
-    (:data:`granwarp.packing.BOX_WALL_NAMES`), then the plate (named ``plate``); ``model.plate_wall``
+    Walls are added in this order: the ``[[walls]]`` entries, the container's base and sides
+    (:func:`granwarp.packing.container_names`), then the plate (named ``plate``); ``model.plate_wall``
     and ``model.base_wall`` index them (-1 when absent). With an ``[ensemble]`` every world is the
     scene of its seed (:func:`world_config`), built in world order, each with its own walls."""
     check_block_budget(cfg)
