@@ -162,6 +162,41 @@ def find_slot(slots: int, k: int, slot_count: int) -> int:
     return found
 
 
+@wp.func
+def pair_history(
+    had: int,
+    slots: int,
+    s: int,
+    k: int,
+    i: int,
+    slot_count: int,
+    world: int,
+    wall_tangential_in: wp.array(dtype=wp.vec3),
+    wall_normal_spring_in: wp.array(dtype=wp.vec2),
+    wall_contact_work_in: wp.array(dtype=wp.float64),
+    wall_slot_overflow: wp.array(dtype=wp.int32),
+):
+    """The history of block ``i``'s pair with wall ``k`` in contact this step: its slot ``s``'s
+    tangential spring, normal spring and work when it ``had`` one, else none, and the first free
+    slot taken for it (-1 when none is free: counted in ``wall_slot_overflow`` of ``world``).
+    Returns ``(tangential, stored, work, slots, s)``."""
+    tangential = wp.vec3(0.0)
+    stored = wp.vec2(0.0)
+    work = wp.float64(0.0)
+    if had != 0:
+        slot = i * slot_count + s
+        tangential = wall_tangential_in[slot]
+        stored = wall_normal_spring_in[slot]
+        work = wall_contact_work_in[slot]
+    else:
+        s = find_slot(slots, -1, slot_count)
+        if s >= 0:
+            slots = with_slot_wall(slots, s, k)
+        else:
+            wp.atomic_add(wall_slot_overflow, world, 1)
+    return tangential, stored, work, slots, s
+
+
 def make_wall_contact_kernel(law: int):
     """The wall stage's kernel of the contact law ``law`` (:data:`COMMON_PLANE` or
     :data:`OVERLAP_VOLUME`, ``Model.contact_law``), a compile-time constant: the common plane's is
@@ -268,21 +303,10 @@ def make_wall_contact_kernel(law: int):
                         left += open_pair(1, in_place, slot, wall_contact_work_in, wall_tangential_out, wall_normal_spring_out, wall_contact_work_out)
                         slots = with_slot_wall(slots, s, -1)
                     continue
-                # the pair's history (a new pair starts from none), and a slot for it
-                tangential = wp.vec3(0.0)
-                stored = wp.vec2(0.0)
-                work = wp.float64(0.0)
-                if had != 0:
-                    tangential = wall_tangential_in[slot]
-                    stored = wall_normal_spring_in[slot]
-                    work = wall_contact_work_in[slot]
-                else:
-                    s = find_slot(slots, -1, slot_count)
-                    if s >= 0:
-                        slots = with_slot_wall(slots, s, k)
-                        slot = i * slot_count + s
-                    else:
-                        wp.atomic_add(wall_slot_overflow, world, 1)
+                tangential, stored, work, slots, s = pair_history(
+                    had, slots, s, k, i, slot_count, world, wall_tangential_in, wall_normal_spring_in, wall_contact_work_in, wall_slot_overflow
+                )
+                slot = i * slot_count + s
                 v = block_velocity[i]
                 w = block_angular_velocity[i]
                 f = block_fragment[i]
@@ -342,20 +366,10 @@ def make_wall_contact_kernel(law: int):
                         )
                         slots = with_slot_wall(slots, s, -1)
                     continue
-                tangential = wp.vec3(0.0)
-                stored = wp.vec2(0.0)
-                work = wp.float64(0.0)
-                if had != 0:
-                    tangential = wall_tangential_in[slot]
-                    stored = wall_normal_spring_in[slot]
-                    work = wall_contact_work_in[slot]
-                else:
-                    s = find_slot(slots, -1, slot_count)
-                    if s >= 0:
-                        slots = with_slot_wall(slots, s, k)
-                        slot = i * slot_count + s
-                    else:
-                        wp.atomic_add(wall_slot_overflow, world, 1)
+                tangential, stored, work, slots, s = pair_history(
+                    had, slots, s, k, i, slot_count, world, wall_tangential_in, wall_normal_spring_in, wall_contact_work_in, wall_slot_overflow
+                )
+                slot = i * slot_count + s
                 law_w = overlap_spring(ov.volume, ov.depth, block_face_area[i])
                 # the vertices' pushes on the tet (N) and their torque about its centroid
                 push, _push_tau_wall, push_tau = depth_wrench(ov, wall_stiffness[kw] * law_w[1], x, x)
