@@ -70,6 +70,8 @@ KERNEL_STAGE = {
     "block_contact_overlap_kernel": "narrow_common_plane",
     "motion_kernel": "skin_watch",
     "beam_change_kernel": "skin_watch",
+    "freeze_kernel": "skin_watch",
+    "step_gate_kernel": "plate_walls",
     "integrate_blocks_kernel": "integration",
     "fragment_motion": "fragment_motion",
     "plate_monitor_kernel": "plate_walls",
@@ -92,7 +94,7 @@ STAGES = [
     ("wall_contact", "wall contact"),
     ("fragment_motion", "fragment motion (contact dashpot)"),
     ("integration", "integration"),
-    ("plate_walls", "plate monitor + wall motion"),
+    ("plate_walls", "plate monitor + wall motion + step gate"),
     ("load_reset", "load sums: reset and readout; contact-statistics reset"),
     ("bookkeeping", "bookkeeping (saves, host reads, memsets)"),
 ]
