@@ -596,3 +596,42 @@ def test_long_chunks_that_freeze_give_the_run_of_short_chunks(device):
         np.testing.assert_array_equal(runs[1][1][name], value, err_msg=name)
     # the tets met and rebounded: the right one moves right again
     assert runs[0][1]["block_velocity"][1, 0] > 0.0
+
+
+@pytest.mark.parametrize("device", devices)
+def test_a_freeze_leaves_a_stopped_world_stopped(device):
+    """Check that in a two-world model the skin watch freezes only the world that still steps, and
+    that the build lets that one step again while the world that had stopped stays stopped."""
+    from granwarp.contacts import Contacts
+    from granwarp.solver import Solver
+
+    s = 0.005
+    left = np.array([[0.0, 0.0, 0.0], [0.0, s, 0.0], [0.0, 0.0, s], [-s, s / 3, s / 3]])
+    left[:, 0] -= 1.0e-5
+    right = left * [-1.0, 1.0, 1.0]
+    b = ModelBuilder(Material(unbreakable=True), gravity=(0.0, 0.0, 0.0))
+    for w in range(2):
+        if w:
+            b.begin_world()
+        b.add_grains(np.vstack([left, right]), [[0, 1, 2, 3], [4, 5, 6, 7]], [0, 1], velocity=[[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]])
+    model = b.finalize(device)
+    state, control, solver = model.state(), model.control(), Solver(model)
+    contacts = Contacts(model)
+    contacts.build(state)
+    dt = 0.5 * model.dt_critical
+    state.world_active.assign(np.array([1, 0], dtype=np.int32))  # world 1 has stopped
+    u = state.block_displacement.numpy().copy()
+    u[0, 1] += 0.51 * contacts.broad.skin  # a block of world 0 passes half the skin
+    state.block_displacement.assign(u)
+    solver.step(state, state, control, contacts, dt)
+    np.testing.assert_array_equal(state.world_active.numpy(), [0, 0])
+    np.testing.assert_array_equal(contacts.broad.world_frozen.numpy(), [1, 0])
+    assert state.step_counter.numpy()[0] == 0
+    contacts.build(state)
+    np.testing.assert_array_equal(state.world_active.numpy(), [1, 0])
+    np.testing.assert_array_equal(contacts.broad.world_frozen.numpy(), [0, 0])
+    before = state.block_displacement.numpy().copy()
+    solver.step(state, state, control, contacts, dt)
+    after = state.block_displacement.numpy()
+    assert state.step_counter.numpy()[0] == 1
+    assert not np.array_equal(after[:2], before[:2]) and np.array_equal(after[2:], before[2:])
