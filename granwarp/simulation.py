@@ -294,12 +294,14 @@ class Simulation:
             return done
         broad = self.contacts.broad if self.contacts is not None else None
         done = 0
+        # the device's step counter, read once here and after each chunk (the steps some world took)
+        counted = int(self.state.step_counter.numpy()[0])
         while done < steps and not self.stopped:
             n = self._ramp(min(steps - done, self._chunk_limit))
             start = self.step_count
-            counted = int(self.state.step_counter.numpy()[0])
             self._steps(n)
-            taken = int(self.state.step_counter.numpy()[0]) - counted
+            now = int(self.state.step_counter.numpy()[0])
+            taken, counted = now - counted, now
             motion, beams_changed = broad.read_watch() if broad is not None else (0.0, False)
             frozen = broad is not None and motion > 0.5 * broad.skin
             done += taken
