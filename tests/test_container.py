@@ -93,3 +93,22 @@ def test_bad_cylinder_is_refused_naming_the_field(tmp_path, change, field):
     and an unknown container kind are refused with one ConfigError naming the field."""
     with pytest.raises(gw.ConfigError, match=field.replace(".", r"\.")):
         _config(tmp_path, CYLINDER.replace(*change))
+
+
+def test_the_papers_rig_deposits_its_grains_one_by_one_into_its_cylinder():
+    """Check that validation/crush12_rig.toml (12 spheres added one by one into a 110 mm cylinder, an
+    ensemble of 16) validates and that its deposit rests every grain inside the cylinder's planes."""
+    from pathlib import Path
+
+    from granwarp.scene import grain_layout
+
+    cfg = gw.load_config(Path(__file__).resolve().parents[1] / "validation" / "crush12_rig.toml")
+    assert cfg.container.kind == "cylinder" and cfg.packing.order == "sequential" and cfg.ensemble.count == 16
+    centers, diameters, info = grain_layout(cfg)
+    assert len(centers) == 12
+    box = cfg.container
+    clearance = np.stack(
+        [(centers - p) @ n - 0.5 * diameters for _, p, n in container_walls("cylinder", box.lower, box.upper, box.facets)], axis=1
+    )
+    assert clearance.min() > -3.0e-3 * diameters.min()
+    assert info["kinetic_ratio"] < 1e-4
