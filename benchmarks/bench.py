@@ -206,6 +206,8 @@ def timed_pass(sim, steps: int):
         launches[kernel.key] += 1
         return r
 
+    # every launch through wp.launch, to time it (the solver replays recorded launches otherwise)
+    sim.solver.record_launches = False
     patched = []
     if contacts is not None:
         orig_build = contacts.build
@@ -256,6 +258,7 @@ def timed_pass(sim, steps: int):
     finally:
         wp.launch = orig_launch
         sim._use_graph = use_graph
+        sim.solver.record_launches = True
         for obj, name in patched:
             delattr(obj, name)  # back to the class's method
     if done != steps:

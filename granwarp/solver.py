@@ -12,12 +12,15 @@ nothing back to the host, so a sequence of steps can be captured as a CUDA graph
 
 from __future__ import annotations
 
+import functools
+
 import warp as wp
 
 from .fpu import flush_subnormals
 from .kernels.beam import launch_beam_forces
 from .kernels.fragment_motion import FragmentIndex, FragmentMotion
 from .kernels.integrate import launch_integrate
+from .kernels.launching import recording, run
 from .kernels.loads import launch_read_loads, launch_reset_loads, make_load_sums
 from .kernels.plate import launch_plate_monitor, launch_step_gate
 from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
@@ -39,6 +42,11 @@ class Solver:
         #: the grains as the fragments, for steps without block contact (one host read here)
         self.grain_fragments = FragmentIndex(model, model.block_grain_root)
         self.grain_fragments.number(model)
+        #: record a step's launches once and replay them (False: launch every kernel each step)
+        self.record_launches = True
+        # the recorded launches of a step and what they were recorded for (see step)
+        self._recorded = []
+        self._recorded_key = None
 
     def fragment_index(self, contacts):
         """The :class:`granwarp.kernels.fragment_motion.FragmentIndex` a step with ``contacts`` uses:
@@ -74,15 +82,34 @@ class Solver:
             dt: time step (s), at most ``model.dt_critical``.
 
         Loads of this step are summed in :attr:`sums` and written into ``state_in.block_force/torque``,
-        ``wall_force`` and ``measure_force``. Nothing is allocated or read back to the host.
+        ``wall_force`` and ``measure_force``. Nothing is allocated or read back to the host. The
+        step's launches are recorded the first time for a set of states, control, contacts (and
+        their layout) and ``dt``, and replayed while those stay the same
+        (:mod:`granwarp.kernels.launching`).
         """
+        if not self.record_launches:
+            self._launch_step(state_in, state_out, control, contacts, dt)
+            return
+        key = (state_in, state_out, control, contacts, contacts.layout_version if contacts is not None else 0, float(dt), self.fragments.capacity)
+        if self._recorded_key is None or any(a is not b and a != b for a, b in zip(key, self._recorded_key)):
+            steps = []
+            with recording(steps):
+                self._launch_step(state_in, state_out, control, contacts, dt)
+            # the fragment arrays may have been sized in the recording: key them as they are now
+            self._recorded = steps
+            self._recorded_key = key[:-1] + (self.fragments.capacity,)
+        for operation in self._recorded:
+            operation()
+
+    def _launch_step(self, state_in, state_out, control, contacts, dt: float):
+        """The launches of :meth:`step`, in order (through :mod:`granwarp.kernels.launching`)."""
         model = self.model
         if contacts is not None:
             # the skin watch of the start state (it freezes the worlds if the list may miss a contact)
             contacts.broad.launch_motion(state_in)
         if state_out is not state_in:
             for name in state_in.carried_names:
-                wp.copy(getattr(state_out, name), getattr(state_in, name))
+                run(functools.partial(wp.copy, getattr(state_out, name), getattr(state_in, name)))
         launch_step_gate(model, state_in, self.stepping)
         sums = self.sums
         launch_reset_loads(model, state_in, sums)

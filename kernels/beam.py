@@ -42,6 +42,7 @@ damaged stiffness) to the beam's own bin of ``beam_energy_damping`` (the thread 
 
 import warp as wp
 
+from .launching import launch
 from .loads import LoadSums, add_block_load, add_world_energy
 
 wp.set_module_options({"enable_backward": False})
@@ -399,7 +400,7 @@ def launch_beam_forces(model, state_in, state_out, sums, dt: float = 0.0):
     work: a load evaluation only) into ``state_out.beam_energy_damping``."""
     if model.beam_count == 0:
         return
-    wp.launch(
+    launch(
         beam_forces_kernel,
         dim=model.beam_count,
         inputs=[

@@ -50,6 +50,7 @@ from .contact_force import (
     overlap_spring,
     rigid_velocity,
 )
+from .launching import launch, run
 from .loads import (
     FixedUnits,
     LoadSums,
@@ -432,7 +433,7 @@ def reset_stats_kernel(world_active: wp.array(dtype=wp.int32), stats: wp.array(d
 
 def launch_reset_stats(model, contacts, state):
     """Zero ``contacts.stats`` of the worlds of ``state`` that still step."""
-    wp.launch(reset_stats_kernel, dim=model.world_count, inputs=[state.world_active], outputs=[contacts.stats], device=model.device)
+    launch(reset_stats_kernel, dim=model.world_count, inputs=[state.world_active], outputs=[contacts.stats], device=model.device)
 
 
 @wp.kernel
@@ -493,8 +494,8 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, su
         return
     history, offset, work, normal_spring = contacts.history, contacts.offset, contacts.work, contacts.normal_spring
     active_slot, active_count = contacts.active_slot, contacts.active_count
-    active_count.zero_()
-    wp.launch(
+    run(active_count.zero_)
+    launch(
         contact_filter_kernel,
         dim=n,
         inputs=[
@@ -515,7 +516,7 @@ def launch_block_contact(model, contacts, state_in, state_out, dt, fragments, su
         outputs=[history, offset, normal_spring, fragments.contact_energy, active_slot, active_count, work, sums],
         device=model.device,
     )
-    wp.launch(
+    launch(
         BLOCK_CONTACT_KERNELS[model.contact_law],
         dim=n,
         inputs=[

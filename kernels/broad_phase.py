@@ -55,6 +55,8 @@ Host interface: :class:`granwarp.broad_phase.BroadPhase`.
 
 import warp as wp
 
+from .launching import launch
+
 wp.set_module_options({"enable_backward": False})
 
 #: relative enlargement of the hash-grid query radius that covers float32 rounding of ``c +- R``
@@ -473,7 +475,7 @@ def launch_motion(model, state, broad):
     """Raise ``broad.watch[0]`` to the motion bound of ``state`` since the build (capturable)."""
     if model.block_count == 0:
         return
-    wp.launch(
+    launch(
         motion_kernel,
         dim=model.block_count,
         inputs=[model.block_radius, state.block_displacement, state.block_orientation, broad.build_displacement, broad.build_orientation],
@@ -486,7 +488,7 @@ def launch_beam_change(model, state, broad):
     """Set ``broad.watch[1]`` when a beam of ``state`` broke since the build (capturable)."""
     if model.beam_count == 0:
         return
-    wp.launch(
+    launch(
         beam_change_kernel,
         dim=model.beam_count,
         inputs=[state.beam_intact, broad.build_beam_intact],
@@ -518,7 +520,7 @@ def thaw_kernel(world_active: wp.array(dtype=wp.int32), world_frozen: wp.array(d
 def launch_freeze(model, state, broad):
     """Freeze every world of ``state`` that steps once ``broad.watch[0]`` passed half the skin
     (capturable; the step's first stage, after :func:`launch_motion` of the same state)."""
-    wp.launch(freeze_kernel, dim=model.world_count, inputs=[broad.watch, 0.5 * broad.skin], outputs=[state.world_active, broad.world_frozen], device=model.device)
+    launch(freeze_kernel, dim=model.world_count, inputs=[broad.watch, 0.5 * broad.skin], outputs=[state.world_active, broad.world_frozen], device=model.device)
 
 
 def launch_thaw(model, state, broad):

@@ -38,6 +38,7 @@ Python: 160 us of a 450 us CPU step for a 129-block grain, 55 us recorded).
 import numpy as np
 import warp as wp
 
+from .launching import run
 from .loads import FixedUnits, from_fixed3, from_fixed_energy, to_fixed, to_fixed3, to_fixed_energy, vec2l, vec3l, vec6l
 from .wall_contact import slot_wall
 
@@ -322,14 +323,14 @@ class FragmentMotion:
         self.fit(model, index.capacity)
         # the sums accumulate in the outputs (see the module docstring)
         for a in (self.mass_sum, self.moment_sum, self.momentum_sum, self.angular_momentum_sum, self.inertia_sum, self.wall_energy_sum, self.contact_energy):
-            a.zero_()
+            run(a.zero_)
         # the recorded launches hold these arrays (kept alive by the reference)
         key = (state, index, index.version, self.capacity)
         if self._key is None or self._key[0] is not state or self._key[1] is not index or self._key[2:] != key[2:]:
             self._launches = self._record(model, state, index)
             self._key = key
         for cmd in self._launches:
-            cmd.launch()
+            run(cmd.launch)
 
     def _record(self, model, state, index):
         accumulate = wp.launch(

@@ -26,6 +26,8 @@ address).
 
 import warp as wp
 
+from .launching import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -156,7 +158,7 @@ def launch_integrate(model, state_in, state_out, control, dt):
     """Advance blocks from ``state_in`` (with its accumulated loads) to ``state_out`` over ``dt`` (s)."""
     if model.block_count == 0:
         return
-    wp.launch(
+    launch(
         integrate_blocks_kernel,
         dim=model.block_count,
         inputs=[

@@ -30,6 +30,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .launching import launch
+
 wp.set_module_options({"enable_backward": False})
 
 vec2l = wp.types.vector(2, dtype=wp.int64)
@@ -353,14 +355,14 @@ def _model_inputs(model):
 
 def launch_reset_loads(model, state, sums):
     """Zero the step's load sums ``sums`` (a :class:`LoadSums`) in every world of ``state`` that still steps."""
-    wp.launch(reset_loads_kernel, dim=_dims(model), inputs=[*_model_inputs(model), state.world_active], outputs=[sums], device=model.device)
+    launch(reset_loads_kernel, dim=_dims(model), inputs=[*_model_inputs(model), state.world_active], outputs=[sums], device=model.device)
 
 
 def launch_read_loads(model, state_in, state_out, sums):
     """Write the step's loads from ``sums`` into ``state_in.block_force/torque``, ``wall_force`` and
     ``measure_force``, and add its energies to ``state_out``'s dashpot, contact-loss, friction and
     broken-beam accumulators, in every world that still steps."""
-    wp.launch(
+    launch(
         read_loads_kernel,
         dim=_dims(model),
         inputs=[*_model_inputs(model), state_in.world_active, sums],

@@ -11,6 +11,8 @@ one-world run ends at its stop step.
 
 import warp as wp
 
+from .launching import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -73,13 +75,13 @@ def count_step_kernel(stepping: wp.array(dtype=wp.int32), step_counter: wp.array
 
 def launch_step_gate(model, state, stepping):
     """At the start of a step: ``stepping`` (1,) int32 <- whether some world of ``state`` steps."""
-    wp.launch(step_gate_kernel, dim=1, inputs=[model.world_count, state.world_active], outputs=[stepping], device=model.device)
+    launch(step_gate_kernel, dim=1, inputs=[model.world_count, state.world_active], outputs=[stepping], device=model.device)
 
 
 def launch_plate_monitor(model, state_in, state_out, control, dt, stepping):
     """The last stage of a step: each world's plate load, peak, work and stop (by its plate load or
     its step limit), then the step counter (``stepping``: the flag of :func:`launch_step_gate`)."""
-    wp.launch(
+    launch(
         plate_monitor_kernel,
         dim=model.world_count,
         inputs=[model.wall_normal, model.world_plate_wall, model.plate_stop_force, float(dt), state_in.step_counter,
@@ -87,4 +89,4 @@ def launch_plate_monitor(model, state_in, state_out, control, dt, stepping):
         outputs=[state_out.plate_peak_force, state_out.plate_work, state_out.stop_step, state_out.world_active],
         device=model.device,
     )
-    wp.launch(count_step_kernel, dim=1, inputs=[stepping], outputs=[state_out.step_counter], device=model.device)
+    launch(count_step_kernel, dim=1, inputs=[stepping], outputs=[state_out.step_counter], device=model.device)

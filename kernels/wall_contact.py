@@ -58,6 +58,7 @@ from .contact_force import (
     overlap_spring,
     rigid_velocity,
 )
+from .launching import launch
 from .loads import LoadSums, add_block_energy, add_block_load, add_measure_force, add_wall_force, add_world_energy
 from .narrow_phase import tet_halfspace_contact
 from .overlap import depth_wrench, overlap_wrench, tet_halfspace_overlap
@@ -452,7 +453,7 @@ def launch_wall_contact(model, state_in, state_out, control, dt, fragments, sums
     :class:`granwarp.kernels.fragment_motion.FragmentMotion` of ``state_in``."""
     if model.block_count == 0 or model.wall_count == 0:
         return
-    wp.launch(
+    launch(
         WALL_CONTACT_KERNELS[model.contact_law],
         dim=model.block_count,
         inputs=[
@@ -532,7 +533,7 @@ def launch_advance_walls(model, state_in, state_out, control, dt):
     blocks in this step (``state_out.wall_work``, J)."""
     if model.wall_count == 0:
         return
-    wp.launch(
+    launch(
         advance_walls_kernel,
         dim=model.wall_count,
         inputs=[model.wall_world, state_in.world_active, state_in.wall_position, control.wall_velocity, state_in.wall_force, float(dt)],

@@ -236,8 +236,11 @@ def brittle_beam_forces_kernel(
 
 
 def _brittle_launch(model, state_in, state_out, sums, dt=0.0):
+    # through the step's launcher, so that the solver records it with the rest of the step
+    from granwarp.kernels.launching import launch
+
     m = model
-    wp.launch(
+    launch(
         brittle_beam_forces_kernel,
         dim=m.beam_count,
         inputs=[
