@@ -29,6 +29,9 @@ from .kernels.wall_contact import launch_advance_walls, launch_wall_contact
 class Solver:
     """Explicit bonded-block solver for a :class:`granwarp.Model`."""
 
+    #: recorded steps kept (a step from one State into another and back needs two)
+    RECORDINGS = 4
+
     def __init__(self, model):
         self.model = model
         if wp.get_device(model.device).is_cpu:
@@ -44,9 +47,8 @@ class Solver:
         self.grain_fragments.number(model)
         #: record a step's launches once and replay them (False: launch every kernel each step)
         self.record_launches = True
-        # the recorded launches of a step and what they were recorded for (see step)
-        self._recorded = []
-        self._recorded_key = None
+        # recorded steps by (ids of the states, control and contacts, contacts layout, dt, fragment capacity)
+        self._recordings = {}
 
     def fragment_index(self, contacts):
         """The :class:`granwarp.kernels.fragment_motion.FragmentIndex` a step with ``contacts`` uses:
@@ -90,15 +92,20 @@ class Solver:
         if not self.record_launches:
             self._launch_step(state_in, state_out, control, contacts, dt)
             return
-        key = (state_in, state_out, control, contacts, contacts.layout_version if contacts is not None else 0, float(dt), self.fragments.capacity)
-        if self._recorded_key is None or any(a is not b and a != b for a, b in zip(key, self._recorded_key)):
+        layout = (contacts.layout_version if contacts is not None else 0, float(dt), self.fragments.capacity)
+        key = (id(state_in), id(state_out), id(control), id(contacts)) + layout
+        found = self._recordings.get(key)
+        if found is None:
             steps = []
             with recording(steps):
                 self._launch_step(state_in, state_out, control, contacts, dt)
-            # the fragment arrays may have been sized in the recording: key them as they are now
-            self._recorded = steps
-            self._recorded_key = key[:-1] + (self.fragments.capacity,)
-        for operation in self._recorded:
+            # the objects are kept with their recording, so their ids stay theirs; the fragment arrays
+            # may have been sized in the recording: key it as they are now
+            key = key[:-1] + (self.fragments.capacity,)
+            found = self._recordings[key] = ((state_in, state_out, control, contacts), steps)
+            while len(self._recordings) > self.RECORDINGS:
+                del self._recordings[next(iter(self._recordings))]
+        for operation in found[1]:
             operation()
 
     def _launch_step(self, state_in, state_out, control, contacts, dt: float):
