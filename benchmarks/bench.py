@@ -213,12 +213,12 @@ def timed_pass(sim, steps: int):
         orig_build = contacts.build
         orig_watch = contacts.broad.read_watch
 
-        def build(state, scratch=None):
+        def build(state):
             wp.synchronize_device(dev)
             inside_build[0] = True
             t0 = time.perf_counter()
             try:
-                return orig_build(state, scratch=scratch)
+                return orig_build(state)
             finally:
                 wp.synchronize_device(dev)
                 rebuild[0] += time.perf_counter() - t0

@@ -58,15 +58,14 @@ class Contacts:
         #: scratch of the two-pass contact stage: slots that passed the filter (``active_count`` of them)
         self.active_slot = wp.zeros(cap, dtype=wp.int32, device=dev)
 
-    def build(self, state, scratch=None) -> int:
+    def build(self, state) -> int:
         """Rebuild the candidate list for ``state``, carrying each pair's tangential history over.
 
         Returns the number of candidate pairs. Reallocates the per-slot arrays only when the
         capacity grew (a captured graph must then be captured again: compare :attr:`layout_version`).
-        The previous list is kept only during the call, for the remap: in ``scratch`` when given (a
-        tuple as :meth:`save` returns, of the current capacity, whose contents may be overwritten),
-        else in temporary copies (36 B per slot allocated for the call). Lets the worlds of ``state``
-        that the skin watch froze step again."""
+        The previous list is kept only during the call, for the remap (temporary copies, 36 B per
+        slot, unless the capacity grew: then the old arrays themselves). Lets the worlds of
+        ``state`` that the skin watch froze step again."""
         broad = self.broad
         if not self._built:
             total = broad.build(state)
@@ -79,32 +78,12 @@ class Contacts:
         old_capacity = broad.capacity
         total = broad.build(state)
         if broad.capacity != old_capacity:
-            old_history, old_offset, old_work, old_spring = self.history, self.offset, self.work, self.normal_spring
+            old = (self.history, self.offset, self.work, self.normal_spring)
             self._allocate_slots()
-        elif scratch is not None and len(scratch[0]) == len(self.history):
-            old_history, old_offset, old_work, old_spring = self.save(into=scratch)
         else:
-            old_history, old_offset = wp.clone(self.history), wp.clone(self.offset)
-            old_work, old_spring = wp.clone(self.work), wp.clone(self.normal_spring)
-        launch_remap_history(self.model, old_block, old_start, (old_history, old_offset, old_work, old_spring), self)
+            old = (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work), wp.clone(self.normal_spring))
+        launch_remap_history(self.model, old_block, old_start, old, self)
         return total
-
-    def save(self, into=None):
-        """Copy of the per-slot history, offset, work and normal spring (for redoing steps); ``into`` reuses arrays."""
-        if into is None or len(into[0]) != len(self.history):
-            return (wp.clone(self.history), wp.clone(self.offset), wp.clone(self.work), wp.clone(self.normal_spring))
-        wp.copy(into[0], self.history)
-        wp.copy(into[1], self.offset)
-        wp.copy(into[2], self.work)
-        wp.copy(into[3], self.normal_spring)
-        return into
-
-    def restore(self, saved):
-        """Put back what :meth:`save` saved under the same candidate layout (and capacity)."""
-        wp.copy(self.history, saved[0])
-        wp.copy(self.offset, saved[1])
-        wp.copy(self.work, saved[2])
-        wp.copy(self.normal_spring, saved[3])
 
     @property
     def layout_version(self) -> int:

@@ -212,35 +212,6 @@ def test_bad_plate_ramp_time_is_refused(tmp_path):
         _config(tmp_path, CRUSH, ["plate.ramp_time=-1e-3"])
 
 
-def test_rebuild_through_scratch_arrays_matches_rebuild_through_copies(tmp_path):
-    """Check that rebuilding the candidate list with scratch arrays for the old per-slot history
-    (``Contacts.build(state, scratch=...)``) gives bit for bit the run that rebuilds through its own
-    temporary copies."""
-    over = ["simulation.dt=3.0e-7", "plate.velocity=2.0", "plate.stop_force=1.0e5", "simulation.duration=9.0e-4",
-            "simulation.output_interval=3.0e-4", "material.unbreakable=false", "material.tensile_strength=2.0e5",
-            "material.shear_strength=6.0e5",
-            # the full moments, no bond friction: beams break and freed blocks slide (tangential history)
-            "material.bond_moment_factor=1.0", "material.bond_friction=0.0"]
-    a = gw.Simulation(_config(tmp_path, CRUSH, over))
-    b = gw.Simulation(_config(tmp_path, CRUSH, over))
-    plain = b.contacts.build
-    used = [0]
-
-    def through_scratch(state, scratch=None):
-        used[0] += 1
-        return plain(state, scratch=b.contacts.save())
-
-    b.contacts.build = through_scratch
-    a.advance(3000)
-    b.advance(3000)
-    assert a.rebuilds == b.rebuilds == used[0] >= 3
-    for name in a.state.array_names:
-        np.testing.assert_array_equal(getattr(a.state, name).numpy(), getattr(b.state, name).numpy(), err_msg=name)
-    for name in ("history", "offset", "work", "normal_spring"):
-        np.testing.assert_array_equal(getattr(a.contacts, name).numpy(), getattr(b.contacts, name).numpy(), err_msg=name)
-    assert np.any(a.contacts.history.numpy() != 0.0)
-
-
 def test_polydisperse_packing_builds_two_templates(tmp_path):
     """Check that a [packing] deposit with two diameters meshes both sizes and keeps their volumes."""
     text = CRUSH.replace("centers = [[0.02, 0.02, 0.0201], [0.06, 0.02, 0.0201]]", "").replace("settle = true", "")
